@@ -1,0 +1,325 @@
+"""Opening an input video and describing it (:func:`probe_video`)."""
+
+import os
+from collections import Counter
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Optional, Tuple, Union
+
+import av
+import av.error
+
+from stn_stab.io.errors import (
+    CorruptVideoError,
+    NotAVideoError,
+    NoVideoStreamError,
+    TooFewFramesError,
+    VideoNotFoundError,
+)
+
+__all__ = [
+    "AudioInfo",
+    "VideoInfo",
+    "probe_video",
+    "open_input",
+    "select_video_stream",
+    "normalise_rotation",
+    "ffmpeg_reason",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+@dataclass(frozen=True)
+class AudioInfo:
+    """The first audio stream of a file.
+
+    Attributes:
+        codec: FFmpeg codec name, e.g. ``"aac"``, ``"pcm_s16le"``.
+        sample_rate: samples per second.
+        channels: number of channels.
+        time_base: unit of the stream's timestamps, in seconds.
+        duration: length in seconds, ``None`` when the container does not state it.
+        stream_index: index of the stream in the container.
+    """
+
+    codec: str
+    sample_rate: int
+    channels: int
+    time_base: Fraction
+    duration: Optional[float]
+    stream_index: int
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    """What :func:`probe_video` found out about a video file.
+
+    Attributes:
+        path: the file, as given.
+        width: width of the decoded frames in pixels, before the display rotation is applied.
+        height: height of the decoded frames in pixels, before the display rotation is applied.
+        num_frames: number of frames. Taken from the container header when it states one (MP4/MOV), else
+            counted by demuxing every packet of the stream (MKV, ...) without decoding; see
+            ``frame_count_source``. Rare files (MP4 edit lists) decode to a slightly different count.
+        frame_count_source: ``"container"`` (stated by the header) or ``"demux"`` (packets counted).
+        fps: average frame rate in frames per second (``float(fps_fraction)``).
+        fps_fraction: average frame rate as an exact fraction, e.g. ``Fraction(30000, 1001)``.
+        time_base: unit of the stream's timestamps (frame ``pts``), in seconds.
+        start_pts: first timestamp of the stream in ``time_base`` units, ``None`` when unknown.
+        duration: length in seconds, ``None`` when neither the stream nor the container states it.
+        codec: FFmpeg codec name, e.g. ``"h264"``.
+        pix_fmt: FFmpeg pixel format of the decoded frames, e.g. ``"yuv420p10le"``.
+        bit_depth: largest bit depth of a component of ``pix_fmt`` (8, 10, 12, 16).
+        has_alpha: ``pix_fmt`` carries an alpha channel (the reader drops it).
+        rotation: display rotation in degrees, counter-clockwise, in ``(-180, 180]``: players rotate the
+            decoded frame by this angle to show it. Same convention as FFmpeg's display matrix
+            (``av_display_rotation_get``) and PyAV's ``VideoFrame.rotation``; a phone video tagged
+            ``rotate=90`` has ``rotation == -90``.
+        audio: the first audio stream, ``None`` when the file has none.
+        stream_index: index of the video stream in the container.
+    """
+
+    path: str
+    width: int
+    height: int
+    num_frames: int
+    frame_count_source: str
+    fps: float
+    fps_fraction: Fraction
+    time_base: Fraction
+    start_pts: Optional[int]
+    duration: Optional[float]
+    codec: str
+    pix_fmt: str
+    bit_depth: int
+    has_alpha: bool
+    rotation: int
+    audio: Optional[AudioInfo]
+    stream_index: int
+
+    @property
+    def has_audio(self) -> bool:
+        """True when the file has an audio stream."""
+        return self.audio is not None
+
+    @property
+    def display_size(self) -> Tuple[int, int]:
+        """``(width, height)`` as a player shows the video, i.e. swapped for a rotation of +-90 degrees."""
+        if self.rotation % 180 == 90:
+            return self.height, self.width
+        return self.width, self.height
+
+
+def normalise_rotation(degrees: float) -> int:
+    """Round an angle to whole degrees in ``(-180, 180]``.
+
+    Args:
+        degrees: any angle.
+
+    Returns:
+        The same rotation as an int in ``(-180, 180]``.
+    """
+    return 180 - (180 - round(degrees)) % 360
+
+
+def ffmpeg_reason(err: BaseException) -> str:
+    """One-line cause of an FFmpeg error, without errno noise."""
+    text = getattr(err, "strerror", None) or str(err) or type(err).__name__
+    return " ".join(str(text).split())
+
+
+def open_input(path: PathLike) -> "av.container.InputContainer":
+    """Open a media file for reading (never for writing).
+
+    Args:
+        path: the file.
+
+    Returns:
+        The open PyAV input container; the caller closes it.
+
+    Raises:
+        VideoNotFoundError: the path does not exist.
+        NotAVideoError: the path is a folder, or FFmpeg cannot open it as a media container, or it holds
+            no stream at all.
+    """
+    name = os.fspath(path)
+    if not os.path.exists(name):
+        raise VideoNotFoundError(f"{name}: no such file")
+    if os.path.isdir(name):
+        raise NotAVideoError(f"{name}: is a folder, not a video file")
+    try:
+        container = av.open(name, mode="r")
+    except PermissionError:
+        raise
+    except (av.error.FFmpegError, UnicodeDecodeError, OSError) as err:
+        raise NotAVideoError(f"{name}: not a video file FFmpeg can open ({ffmpeg_reason(err)})") from err
+    if len(container.streams) == 0:
+        container.close()
+        raise NotAVideoError(f"{name}: the container holds no media stream")
+    return container
+
+
+def _is_cover_image(stream: "av.stream.Stream") -> bool:
+    """Attached pictures (album art of an MP3/M4A) are video streams of one image, not videos."""
+    return bool(stream.disposition & av.stream.Disposition.attached_pic)
+
+
+def select_video_stream(
+    container: "av.container.InputContainer", path: PathLike
+) -> "av.video.stream.VideoStream":
+    """The first video stream of a container that is not an attached cover image.
+
+    Args:
+        container: an open input container.
+        path: its file name, for the error message.
+
+    Returns:
+        The video stream.
+
+    Raises:
+        NoVideoStreamError: there is none; the message lists what the file holds instead.
+    """
+    for stream in container.streams.video:
+        if not _is_cover_image(stream):
+            return stream
+    kinds = Counter("cover image" if _is_cover_image(s) else s.type for s in container.streams)
+    found = ", ".join(f"{count} {kind}" for kind, count in kinds.items())
+    raise NoVideoStreamError(f"{os.fspath(path)}: no video stream (found: {found})")
+
+
+def _audio_info(container: "av.container.InputContainer") -> Optional[AudioInfo]:
+    if not container.streams.audio:
+        return None
+    stream = container.streams.audio[0]
+    ctx = stream.codec_context
+    duration = None
+    if stream.duration is not None and stream.time_base is not None:
+        duration = float(stream.duration * stream.time_base)
+    elif container.duration is not None:
+        duration = container.duration / av.time_base
+    return AudioInfo(
+        codec=ctx.name,
+        sample_rate=int(ctx.sample_rate or 0),
+        channels=int(ctx.layout.nb_channels) if ctx.layout is not None else 0,
+        time_base=stream.time_base if stream.time_base is not None else Fraction(1, max(ctx.sample_rate, 1)),
+        duration=duration,
+        stream_index=stream.index,
+    )
+
+
+def _pixel_format_facts(pix_fmt: Optional[str]) -> Tuple[int, bool]:
+    """(bit depth, has alpha) of a pixel format; (8, False) when unknown."""
+    if not pix_fmt:
+        return 8, False
+    try:
+        fmt = av.VideoFormat(pix_fmt)
+    except (ValueError, av.error.FFmpegError):
+        return 8, False
+    components = fmt.components
+    if not components:
+        return 8, False
+    return max(int(c.bits) for c in components), any(bool(c.is_alpha) for c in components)
+
+
+def _rotation(frame: Optional["av.VideoFrame"], stream: "av.video.stream.VideoStream") -> int:
+    # PyAV >= 13 reads the display matrix that FFmpeg attaches to decoded frames; older FFmpeg builds
+    # exposed a clockwise 'rotate' tag instead.
+    if frame is not None and hasattr(frame, "rotation"):
+        return normalise_rotation(float(frame.rotation))
+    tag = stream.metadata.get("rotate")
+    if tag is not None:
+        try:
+            return normalise_rotation(-float(tag))
+        except ValueError:
+            return 0
+    return 0
+
+
+def probe_video(path: PathLike, min_frames: int = 1) -> VideoInfo:
+    """Describe a video file without decoding more than its first frame.
+
+    Args:
+        path: the video file.
+        min_frames: fewest frames the caller accepts; stabilisation needs 2 (a motion between two frames).
+
+    Returns:
+        A :class:`VideoInfo`.
+
+    Raises:
+        TypeError: ``min_frames`` is not an int.
+        ValueError: ``min_frames`` is negative.
+        VideoNotFoundError: the file does not exist.
+        NotAVideoError: FFmpeg cannot open it.
+        NoVideoStreamError: it has no video stream (e.g. audio only).
+        CorruptVideoError: demuxing or decoding the first frame fails.
+        TooFewFramesError: it holds fewer than ``min_frames`` frames.
+    """
+    if not isinstance(min_frames, int) or isinstance(min_frames, bool):
+        raise TypeError(f"min_frames must be an int, got {type(min_frames).__name__}")
+    if min_frames < 0:
+        raise ValueError(f"min_frames must be >= 0, got {min_frames}")
+    name = os.fspath(path)
+    with open_input(name) as container:
+        stream = select_video_stream(container, name)
+        declared = int(stream.frames or 0)
+        count_packets = declared <= 0
+        first_frame = None
+        packets = 0
+        try:
+            for packet in container.demux(stream):
+                if packet.size > 0:  # the final packet PyAV yields is an empty flush marker
+                    packets += 1
+                if first_frame is None:
+                    decoded = packet.decode()
+                    if decoded:
+                        first_frame = decoded[0]
+                if first_frame is not None and not count_packets:
+                    break
+        except av.error.FFmpegError as err:
+            reason = ffmpeg_reason(err)
+            raise CorruptVideoError(f"{name}: corrupt video data while probing ({reason})") from err
+
+        num_frames = packets if count_packets else declared
+        if first_frame is None:  # nothing decodable: there are no frames, whatever the header claims
+            num_frames = 0
+        if num_frames < min_frames:
+            raise TooFewFramesError(f"{name}: {num_frames} frame(s), at least {min_frames} needed")
+
+        ctx = stream.codec_context
+        width = first_frame.width if first_frame is not None else int(ctx.width)
+        height = first_frame.height if first_frame is not None else int(ctx.height)
+        pix_fmt = first_frame.format.name if first_frame is not None else (ctx.pix_fmt or "unknown")
+        bit_depth, has_alpha = _pixel_format_facts(pix_fmt)
+        time_base = stream.time_base if stream.time_base is not None else Fraction(1, av.time_base)
+
+        duration: Optional[float] = None
+        if stream.duration is not None:
+            duration = float(stream.duration * time_base)
+        elif container.duration is not None:
+            duration = container.duration / av.time_base
+
+        rate = stream.average_rate or stream.guessed_rate or stream.base_rate
+        if not rate and duration:
+            rate = Fraction(num_frames) / Fraction(duration).limit_denominator(1_000_000)
+        fps_fraction = Fraction(rate) if rate else Fraction(0)
+
+        return VideoInfo(
+            path=name,
+            width=int(width),
+            height=int(height),
+            num_frames=int(num_frames),
+            frame_count_source="demux" if count_packets else "container",
+            fps=float(fps_fraction),
+            fps_fraction=fps_fraction,
+            time_base=Fraction(time_base),
+            start_pts=stream.start_time,
+            duration=duration,
+            codec=ctx.name,
+            pix_fmt=pix_fmt,
+            bit_depth=bit_depth,
+            has_alpha=has_alpha,
+            rotation=_rotation(first_frame, stream),
+            audio=_audio_info(container),
+            stream_index=stream.index,
+        )

@@ -1,0 +1,483 @@
+"""Streaming video reader and atomic video writer: files <-> ``(N, 3, H, W)`` frame tensors, via PyAV.
+
+Frames are RGB, channel-first, float in ``[0, 1]`` (or ``uint8`` in ``[0, 255]`` for the writer). Timestamps
+(``pts``) are ints in the video stream's ``time_base`` (a :class:`fractions.Fraction` of a second), so a
+variable-frame-rate video can be read and written back with the same timing.
+"""
+
+import math
+import numbers
+import os
+import warnings
+from fractions import Fraction
+from typing import Dict, Iterator, List, NamedTuple, Optional, Tuple, Union
+
+import av
+import av.error
+import numpy as np
+import torch
+
+from stn_stab.io.atomic import AtomicOutputFile
+from stn_stab.io.audio import AudioPassthrough
+from stn_stab.io.errors import CorruptVideoError
+from stn_stab.io.paths import check_output_path, check_output_target
+from stn_stab.io.probe import (
+    VideoInfo,
+    ffmpeg_reason,
+    normalise_rotation,
+    open_input,
+    probe_video,
+    select_video_stream,
+)
+
+__all__ = ["FrameBatch", "VideoReader", "VideoWriter", "VideoInfo", "probe_video"]
+
+PathLike = Union[str, "os.PathLike[str]"]
+FrameRate = Union[int, float, Fraction]  # any numbers.Real
+
+# Encoders that take x264-style rate-control options.
+_CRF_CODECS = ("libx264", "libx264rgb", "libx265")
+
+
+class FrameBatch(NamedTuple):
+    """A batch of consecutive decoded frames.
+
+    Attributes:
+        frames: ``(N, 3, H, W)`` RGB frames in ``[0, 1]`` (``N <= batch_size``), on the reader's device.
+        pts: the ``N`` presentation timestamps, ints in the stream's ``time_base``.
+        index: index of ``frames[0]`` in the video (0 for the first frame).
+    """
+
+    frames: torch.Tensor
+    pts: List[int]
+    index: int
+
+
+def _check_positive_int(name: str, value: object) -> int:
+    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
+    if value < 1:
+        raise ValueError(f"{name} must be >= 1, got {value}")
+    return int(value)
+
+
+class VideoReader:
+    """Iterate over a video file in batches of RGB frames, decoding lazily.
+
+    Every pixel format is converted with ``frame.to_ndarray(format='rgb24')``: grey becomes R = G = B,
+    alpha is dropped (not composited), and 10/12/16-bit video is reduced to 8 bits per channel before the
+    division by 255. Decoding uses FFmpeg's threads (``thread_type='AUTO'``). Memory stays bounded: the
+    reader keeps one ``uint8`` batch buffer and never references a batch it has yielded. Each ``iter()``
+    opens the file anew, so a reader can be iterated several times.
+
+    Damage: a decode error or a packet the demuxer flags as corrupt raises :class:`CorruptVideoError`
+    (after the batches before it were yielded); a file that just ends early (cut at a packet boundary)
+    gives a ``RuntimeWarning`` when its header stated more frames.
+
+    Timestamps: ``pts`` are the decoded frames' ``pts``; when a container gives none (raw streams), the
+    best-effort timestamp is used, else one frame interval after the previous frame.
+
+    Args:
+        path: the video file.
+        device: device of the yielded frames (the ``uint8`` batch is moved before the float conversion).
+        batch_size: most frames per batch; the last batch may be smaller.
+        max_frames: stop after this many frames (``None``: read all).
+        dtype: floating dtype of the yielded frames.
+
+    Attributes:
+        info: the :class:`VideoInfo` of the file (probed on construction, so bad files fail early).
+        time_base: unit of the yielded ``pts``, ``info.time_base``.
+
+    Raises:
+        VideoNotFoundError, NotAVideoError, NoVideoStreamError: on construction, see :func:`probe_video`.
+        CorruptVideoError: during iteration, when FFmpeg fails to demux or decode; the batches before the
+            damage have been yielded already.
+
+    Example:
+        >>> for batch in VideoReader("clip.mp4", batch_size=8):  # doctest: +SKIP
+        ...     batch.frames.shape  # (8, 3, H, W)
+    """
+
+    def __init__(
+        self,
+        path: PathLike,
+        device: Union[str, torch.device] = "cpu",
+        batch_size: int = 16,
+        max_frames: Optional[int] = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        self.batch_size = _check_positive_int("batch_size", batch_size)
+        if max_frames is not None:
+            _check_positive_int("max_frames", max_frames)
+        if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+            raise TypeError(f"dtype must be a floating torch.dtype, got {dtype}")
+        self.path = os.fspath(path)
+        self.device = torch.device(device)
+        self.max_frames = max_frames
+        self.dtype = dtype
+        self.info = probe_video(self.path, min_frames=0)
+        self.time_base: Fraction = self.info.time_base
+
+    @property
+    def num_frames(self) -> int:
+        """Frames the iteration will yield (``info.num_frames`` capped by ``max_frames``)."""
+        if self.max_frames is None:
+            return self.info.num_frames
+        return min(self.info.num_frames, self.max_frames)
+
+    def __iter__(self) -> Iterator[FrameBatch]:
+        return self._batches()
+
+    def _decoded_frames(self, container: "av.container.InputContainer", stream) -> Iterator["av.VideoFrame"]:
+        """Decoded frames in presentation order; damaged data becomes :class:`CorruptVideoError`.
+
+        A packet the demuxer flags as corrupt (a truncated file's last packet) is an error too: with frame
+        threading FFmpeg conceals the decode error of such a packet instead of reporting it.
+        """
+        packets = container.demux(stream)
+        count = 0
+        while True:
+            try:
+                packet = next(packets)
+                if packet.is_corrupt:
+                    raise CorruptVideoError(
+                        f"{self.path}: corrupt video data after frame {count} (damaged or truncated packet)"
+                    )
+                frames = packet.decode()
+            except StopIteration:
+                return
+            except av.error.FFmpegError as err:
+                raise CorruptVideoError(
+                    f"{self.path}: corrupt video data after frame {count} ({ffmpeg_reason(err)})"
+                ) from err
+            for frame in frames:
+                count += 1
+                yield frame
+
+    def _frame_pts(self, frame: "av.VideoFrame", previous: Optional[int], index: int) -> int:
+        stamp = frame.pts
+        if stamp is None:
+            stamp = getattr(frame, "best_effort_timestamp", None)
+        if stamp is None:
+            fps = self.info.fps_fraction or Fraction(25)
+            step = 1 / (fps * self.time_base)
+            stamp = round(previous + step) if previous is not None else round(index * step)
+        return int(stamp)
+
+    def _to_output(self, frames_u8: torch.Tensor) -> torch.Tensor:
+        """``(N, H, W, 3)`` uint8 -> ``(N, 3, H, W)`` float in ``[0, 1]`` on the target device."""
+        frames = frames_u8.to(self.device).permute(0, 3, 1, 2)
+        return frames.to(dtype=self.dtype, memory_format=torch.contiguous_format).div_(255.0)
+
+    def _batches(self) -> Iterator[FrameBatch]:
+        container = open_input(self.path)
+        try:
+            stream = select_video_stream(container, self.path)
+            stream.thread_type = "AUTO"
+            width, height = self.info.width, self.info.height
+            limit = self.max_frames if self.max_frames is not None else math.inf
+            # One reusable buffer: the float conversion in _to_output copies, so a yielded batch never
+            # aliases it.
+            buffer = torch.empty((self.batch_size, height, width, 3), dtype=torch.uint8)
+            pts: List[int] = []
+            first_index = 0
+            index = 0
+            previous: Optional[int] = None
+            for frame in self._decoded_frames(container, stream):
+                # Frames are rescaled to the first frame's size should the resolution change mid-stream.
+                array = frame.to_ndarray(format="rgb24", width=width, height=height)
+                buffer[len(pts)].copy_(torch.from_numpy(array))
+                previous = self._frame_pts(frame, previous, index)
+                pts.append(previous)
+                index += 1
+                if len(pts) == self.batch_size:
+                    yield FrameBatch(self._to_output(buffer), pts, first_index)
+                    pts = []
+                    first_index = index
+                if index >= limit:
+                    break
+            if pts:
+                yield FrameBatch(self._to_output(buffer[: len(pts)]), pts, first_index)
+            if index < min(limit, self.info.num_frames) and self.info.frame_count_source == "container":
+                # A file cut at a packet boundary just ends early; MP4 edit lists can also cause this.
+                warnings.warn(
+                    f"{self.path}: the video ended after {index} of the {self.info.num_frames} frames its "
+                    "header states (truncated file?)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+        finally:
+            container.close()
+
+
+def _to_fraction(name: str, value: FrameRate) -> Fraction:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be an int, float or Fraction, got {type(value).__name__}")
+    if not math.isfinite(float(value)) or value <= 0:
+        raise ValueError(f"{name} must be positive and finite, got {value}")
+    if isinstance(value, numbers.Rational):
+        return Fraction(int(value.numerator), int(value.denominator))
+    return Fraction(float(value)).limit_denominator(100_000)  # 29.97002997... -> 30000/1001
+
+
+def _chroma_even_size(width: int, height: int, pix_fmt: str) -> Tuple[int, int]:
+    """Largest size <= (width, height) that the chroma subsampling of ``pix_fmt`` allows (crop <= 1 px)."""
+    luma, *others = av.VideoFormat(pix_fmt, 2, 2).components
+    chroma = [c for c in others if c.is_chroma]
+    sub_w = any(c.width < luma.width for c in chroma)
+    sub_h = any(c.height < luma.height for c in chroma)
+    return (width - width % 2 if sub_w else width), (height - height % 2 if sub_h else height)
+
+
+class VideoWriter:
+    """Encode ``(N, 3, H, W)`` RGB frame tensors into a video file, atomically.
+
+    The file is written to a hidden temporary file next to ``path`` (``.name.tmp-XXXX.ext``) and renamed
+    onto ``path`` by :meth:`close` only when everything succeeded; on an exception (inside the ``with``
+    block, or while encoding) the temporary file is deleted and an existing ``path`` is left untouched.
+
+    Timing: with ``pts`` given to :meth:`write`, the frames keep those timestamps (in ``time_base``, which
+    is then required: pass the input's ``info.time_base``), so a variable frame rate is preserved. Without
+    ``pts`` the frames are spaced ``1 / fps`` apart. The muxer may store timestamps in a coarser unit of
+    its own (Matroska: 1 ms), rounding them.
+
+    Size: ``width`` x ``height`` is the size of the frames given to :meth:`write`. Pixel formats with
+    subsampled chroma (``yuv420p`` needs even sizes) get the last row and/or column cropped, i.e. at most
+    1 px (no padding, no scaling); :attr:`output_size` tells the encoded size.
+
+    Rotation: ``rotation`` (degrees counter-clockwise, :attr:`VideoInfo.rotation`) is stored as the stream's
+    display matrix, so players show the output as they show the input. The pixels are not rotated.
+
+    Audio: with ``audio_from`` (usually the input file), its first audio stream is remuxed without
+    re-encoding, interleaved with the video; codecs the container cannot hold are re-encoded to AAC (see
+    :class:`~stn_stab.io.audio.AudioPassthrough`). A file without audio gives a video without audio.
+
+    Args:
+        path: output file; extension in :data:`~stn_stab.io.paths.SUPPORTED_OUTPUT_EXTENSIONS`.
+        fps: frame rate (a ``Fraction`` such as ``info.fps_fraction`` is exact).
+        width: width of the frames to write.
+        height: height of the frames to write.
+        codec: FFmpeg encoder name.
+        crf: constant rate factor (x264/x265 only; 0 is lossless for 8 bit).
+        preset: x264/x265 speed preset.
+        pix_fmt: pixel format of the encoded video.
+        time_base: unit of the ``pts`` given to :meth:`write` (default ``1 / fps``).
+        rotation: display rotation to store, ``None`` or 0 for none.
+        audio_from: file whose audio track is copied, ``None`` for no audio.
+        options: extra encoder options, e.g. ``{"qp": "0"}``.
+
+    Raises:
+        TypeError, ValueError: bad arguments.
+        OutputPathError: see :func:`~stn_stab.io.paths.check_output_target`; also when ``path`` is the
+            ``audio_from`` file.
+
+    Example:
+        >>> with VideoWriter("out.mp4", fps=info.fps_fraction, width=64, height=48,
+        ...                  time_base=info.time_base, rotation=info.rotation) as writer:  # doctest: +SKIP
+        ...     for batch in VideoReader("in.mp4"):
+        ...         writer.write(batch.frames, batch.pts)
+    """
+
+    def __init__(
+        self,
+        path: PathLike,
+        fps: FrameRate,
+        width: int,
+        height: int,
+        codec: str = "libx264",
+        crf: Optional[int] = 18,
+        preset: Optional[str] = "veryfast",
+        pix_fmt: str = "yuv420p",
+        time_base: Optional[Fraction] = None,
+        rotation: Optional[float] = None,
+        audio_from: Optional[PathLike] = None,
+        options: Optional[Dict[str, str]] = None,
+    ) -> None:
+        self.path = os.fspath(path)
+        self.fps = _to_fraction("fps", fps)
+        self.width = _check_positive_int("width", width)
+        self.height = _check_positive_int("height", height)
+        if time_base is not None:
+            if isinstance(time_base, (bool, float)) or not isinstance(time_base, (int, Fraction)):
+                raise TypeError(f"time_base must be a Fraction, got {type(time_base).__name__}")
+            if time_base <= 0:
+                raise ValueError(f"time_base must be positive, got {time_base}")
+        self.time_base = Fraction(time_base) if time_base is not None else 1 / self.fps
+        try:
+            av.VideoFormat(pix_fmt)
+        except (ValueError, av.error.FFmpegError) as err:
+            raise ValueError(f"unknown pixel format {pix_fmt!r}") from err
+        self.output_size = _chroma_even_size(self.width, self.height, pix_fmt)
+        if min(self.output_size) < 1:
+            raise ValueError(f"frames of {self.width}x{self.height} are too small for {pix_fmt}")
+        check_output_target(self.path)
+        if audio_from is not None:
+            check_output_path(audio_from, self.path)  # never replace the file we read audio from
+
+        encoder_options = dict(options or {})
+        if codec in _CRF_CODECS:
+            if crf is not None:
+                encoder_options.setdefault("crf", str(crf))
+            if preset is not None:
+                encoder_options.setdefault("preset", preset)
+
+        self.frames_written = 0
+        self._closed = False
+        self._with_pts: Optional[bool] = None
+        self._last_pts: Optional[int] = None
+        self._audio: Optional[AudioPassthrough] = None
+        self._file = AtomicOutputFile(self.path)
+        try:
+            self._container = av.open(self._file.temp_path, mode="w")
+            stream = self._container.add_stream(codec, rate=self.fps, options=encoder_options)
+            stream.width, stream.height = self.output_size
+            stream.pix_fmt = pix_fmt
+            stream.codec_context.time_base = self.time_base
+            stream.time_base = self.time_base  # a hint; the muxer may pick its own unit
+            if rotation:
+                self._set_rotation(stream, float(rotation))
+            self._stream = stream
+            if audio_from is not None:
+                self._audio = AudioPassthrough(audio_from, self._container)
+        except BaseException:
+            self._abort()
+            raise
+
+    @staticmethod
+    def _set_rotation(stream, degrees: float) -> None:
+        if hasattr(stream, "set_display_rotation"):  # PyAV >= 16: coded display-matrix side data
+            stream.set_display_rotation(normalise_rotation(degrees))
+        else:  # older FFmpeg muxers turn the clockwise 'rotate' tag into a display matrix
+            stream.metadata["rotate"] = str((-normalise_rotation(degrees)) % 360)
+
+    @property
+    def audio_reencoded(self) -> bool:
+        """True when the audio of ``audio_from`` is re-encoded to AAC instead of copied."""
+        return self._audio is not None and self._audio.reencoded
+
+    @property
+    def has_audio(self) -> bool:
+        """True when the output gets an audio stream."""
+        return self._audio is not None and self._audio.active
+
+    def __enter__(self) -> "VideoWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self._abort()
+
+    def __del__(self) -> None:
+        # A writer dropped without close() must not leave its temporary file behind.
+        if not getattr(self, "_closed", True):
+            self._abort()
+
+    def _frames_to_uint8(self, frames: torch.Tensor) -> np.ndarray:
+        """``(N, 3, H, W)`` float in [0, 1] or uint8 -> ``(N, H', W', 3)`` uint8, cropped to output_size."""
+        out_w, out_h = self.output_size
+        frames = frames.detach()[:, :, :out_h, :out_w]
+        if frames.dtype != torch.uint8:
+            frames = frames.clamp(0.0, 1.0).mul(255.0).round_().to(torch.uint8)
+        return frames.permute(0, 2, 3, 1).contiguous().cpu().numpy()
+
+    def _check_write_args(self, frames: torch.Tensor, pts: Optional[List[int]]) -> None:
+        if self._closed:
+            raise ValueError(f"{self.path}: write() on a closed VideoWriter")
+        if not isinstance(frames, torch.Tensor):
+            raise TypeError(f"frames must be a torch.Tensor, got {type(frames).__name__}")
+        if frames.dtype != torch.uint8 and not frames.dtype.is_floating_point:
+            raise TypeError(f"frames must be uint8 or floating point, got {frames.dtype}")
+        if frames.dim() != 4 or frames.shape[1] != 3 or tuple(frames.shape[2:]) != (self.height, self.width):
+            raise ValueError(
+                f"frames must have shape (N, 3, {self.height}, {self.width}), got {tuple(frames.shape)}"
+            )
+        with_pts = pts is not None
+        if self._with_pts is not None and with_pts != self._with_pts:
+            raise ValueError("give pts to every write() call or to none of them")
+        if pts is None:
+            return
+        if len(pts) != frames.shape[0]:
+            raise ValueError(f"got {len(pts)} pts for {frames.shape[0]} frames")
+        previous = self._last_pts
+        for stamp in pts:
+            if isinstance(stamp, bool) or not isinstance(stamp, (int, np.integer)):
+                raise TypeError(f"pts must be ints, got {type(stamp).__name__}")
+            if previous is not None and stamp <= previous:
+                raise ValueError(f"pts must increase strictly, got {stamp} after {previous}")
+            previous = int(stamp)
+
+    def write(self, frames: torch.Tensor, pts: Optional[List[int]] = None) -> None:
+        """Encode a batch of frames.
+
+        Args:
+            frames: ``(N, 3, height, width)`` RGB, float in ``[0, 1]`` (clamped) or uint8, any device.
+            pts: ``N`` strictly increasing timestamps in ``time_base`` units, or ``None`` for constant
+                ``fps`` (then for every call).
+
+        Raises:
+            TypeError: ``frames`` is not a uint8/float tensor, or a pts is not an int.
+            ValueError: wrong shape, pts count or order, or the writer is closed.
+        """
+        self._check_write_args(frames, pts)
+        self._with_pts = pts is not None
+        try:
+            images = self._frames_to_uint8(frames)
+            for i in range(images.shape[0]):
+                if pts is not None:
+                    stamp = int(pts[i])
+                else:  # frame number -> time_base units (the identity when time_base == 1 / fps)
+                    stamp = round(self.frames_written / (self.fps * self.time_base))
+                frame = av.VideoFrame.from_ndarray(images[i], format="rgb24")
+                frame.pts = stamp
+                frame.time_base = self.time_base
+                for packet in self._stream.encode(frame):
+                    self._container.mux(packet)
+                self._last_pts = stamp
+                self.frames_written += 1
+            if self._audio is not None:
+                self._audio.mux_until(float(self._last_pts * self.time_base))
+        except BaseException:
+            self._abort()
+            raise
+
+    def close(self) -> None:
+        """Flush the encoder, finish the audio, and move the file onto ``path``.
+
+        Raises:
+            ValueError: no frame was written (then no file is created).
+        """
+        if self._closed:
+            return
+        try:
+            if self.frames_written == 0:
+                raise ValueError(f"{self.path}: no frames were written")
+            for packet in self._stream.encode(None):
+                self._container.mux(packet)
+            if self._audio is not None:
+                self._audio.finish()
+            self._container.close()
+            self._file.commit()
+        except BaseException:
+            self._abort()
+            raise
+        self._closed = True
+
+    def _abort(self) -> None:
+        """Drop everything written so far: close the files and delete the temporary file."""
+        self._closed = True
+        if self._audio is not None:
+            try:
+                self._audio.close()
+            except Exception:
+                pass
+        container = getattr(self, "_container", None)
+        if container is not None:
+            try:
+                container.close()
+            except Exception:  # a half-written container may fail to write its trailer; it is deleted anyway
+                pass
+        file = getattr(self, "_file", None)
+        if file is not None:
+            file.discard()

@@ -1,0 +1,189 @@
+"""OpenCV helpers shared by the metrics: frame conversion, feature tracking and homography estimation.
+
+These helpers leave the autograd graph (they go through NumPy/OpenCV) and run on the CPU; callers move the
+results back to the device of their inputs. Frames are ``(C, H, W)`` float tensors in ``[0, 1]`` with
+``C == 3`` (RGB order) or ``C == 1`` (grey). Point coordinates are in pixels, ``(x, y)`` with the origin at
+the centre of the top-left pixel (OpenCV's convention).
+"""
+
+from typing import Optional, Tuple
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+#: Ratio of Lowe's test used when matching descriptors (the value of the DIFRINT / StabNet metric code).
+LOWE_RATIO = 0.7
+#: A homography is only fitted to more matches than this (as in the reference metric code).
+MIN_MATCH_COUNT = 10
+
+
+def check_video(video: Tensor, name: str) -> None:
+    """Raise a typed error unless ``video`` is a ``(T, C, H, W)`` float tensor with ``C`` in ``{1, 3}``.
+
+    Args:
+        video: the tensor to check.
+        name: the argument name used in the messages.
+
+    Raises:
+        TypeError: ``video`` is not a floating point tensor.
+        ValueError: ``video`` does not have shape ``(T, C, H, W)`` with ``T >= 1`` and ``C`` in ``{1, 3}``.
+    """
+    if not isinstance(video, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(video).__name__}.")
+    if not video.is_floating_point():
+        raise TypeError(f"{name} must be a floating point tensor with values in [0, 1], got {video.dtype}.")
+    if video.dim() != 4 or video.shape[1] not in (1, 3) or video.shape[0] < 1:
+        raise ValueError(f"{name} must have shape (T, C, H, W) with T >= 1 and C in {{1, 3}}, "
+                         f"got {tuple(video.shape)}.")
+
+
+def check_same_length(a: Tensor, b: Tensor, name_a: str, name_b: str) -> None:
+    """Raise ``ValueError`` unless the two videos have the same number of frames."""
+    if a.shape[0] != b.shape[0]:
+        raise ValueError(f"{name_a} and {name_b} must have the same number of frames, "
+                         f"got {a.shape[0]} and {b.shape[0]}.")
+
+
+def to_uint8_image(frame: Tensor) -> np.ndarray:
+    """Convert a ``(C, H, W)`` float frame in ``[0, 1]`` to an ``(H, W, C)`` uint8 BGR (or grey) array.
+
+    The channels are swapped RGB -> BGR so that the array is what ``cv2.imread`` would give.
+    """
+    image = (frame.detach().to("cpu", torch.float32).clamp(0.0, 1.0) * 255.0).round().to(torch.uint8)
+    array = image.permute(1, 2, 0).numpy()
+    if array.shape[2] == 3:
+        array = cv2.cvtColor(array, cv2.COLOR_RGB2BGR)
+    return np.ascontiguousarray(array)
+
+
+def to_gray_uint8(frame: Tensor) -> np.ndarray:
+    """Convert a ``(C, H, W)`` float frame in ``[0, 1]`` to an ``(H, W)`` uint8 grey image (BT.601)."""
+    image = to_uint8_image(frame)
+    if image.shape[2] == 3:
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    return np.ascontiguousarray(image[:, :, 0])
+
+
+def png_num_bytes(frame: Tensor, compression: int = 3) -> int:
+    """Size in bytes of the frame encoded losslessly as PNG (``cv2.imencode``, zlib level ``compression``)."""
+    ok, buffer = cv2.imencode(".png", to_uint8_image(frame), [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    if not ok:
+        raise RuntimeError("cv2.imencode failed to encode the frame as PNG.")
+    return int(buffer.size)
+
+
+def track_features(
+    ref_gray: np.ndarray,
+    cur_gray: np.ndarray,
+    max_corners: int = 200,
+    quality_level: float = 0.01,
+    min_distance: float = 8.0,
+    win_size: int = 21,
+    max_level: int = 3,
+    max_fb_error: float = 1.0,
+) -> Tuple[np.ndarray, np.ndarray]:
+    """Detect corners in ``ref_gray`` and track them into ``cur_gray`` with pyramidal Lucas-Kanade.
+
+    Corners come from ``cv2.goodFeaturesToTrack``; they are tracked forward with ``cv2.calcOpticalFlowPyrLK``
+    and back again, and a track is kept when both passes report ``status == 1`` and the point tracked back
+    lands less than ``max_fb_error`` pixels from where it started (forward-backward consistency).
+
+    Args:
+        ref_gray: ``(H, W)`` uint8 frame in which features are detected.
+        cur_gray: ``(H, W)`` uint8 frame into which they are tracked.
+        max_corners: at most this many corners are detected.
+        quality_level: minimal accepted corner quality relative to the best corner.
+        min_distance: minimal distance in pixels between detected corners.
+        win_size: side of the Lucas-Kanade search window in pixels.
+        max_level: number of pyramid levels above the full-resolution one (``maxLevel`` in OpenCV).
+        max_fb_error: forward-backward error threshold in pixels.
+
+    Returns:
+        ``(ref_points, cur_points)``, two ``(N, 2)`` float64 arrays of pixel ``(x, y)`` coordinates of the
+        kept tracks in ``ref_gray`` and ``cur_gray``; ``N`` may be 0.
+    """
+    empty = np.zeros((0, 2), dtype=np.float64)
+    ref_points = cv2.goodFeaturesToTrack(ref_gray, maxCorners=max_corners, qualityLevel=quality_level,
+                                         minDistance=min_distance)
+    if ref_points is None or len(ref_points) == 0:
+        return empty, empty
+    ref_points = ref_points.astype(np.float32).reshape(-1, 1, 2)
+    lk_params = {
+        "winSize": (win_size, win_size),
+        "maxLevel": max_level,
+        "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+    }
+    cur_points, status, _ = cv2.calcOpticalFlowPyrLK(ref_gray, cur_gray, ref_points, None, **lk_params)
+    back_points, back_status, _ = cv2.calcOpticalFlowPyrLK(cur_gray, ref_gray, cur_points, None, **lk_params)
+    fb_error = np.linalg.norm((back_points - ref_points).reshape(-1, 2), axis=1)
+    keep = (status.reshape(-1) == 1) & (back_status.reshape(-1) == 1) & (fb_error < max_fb_error)
+    if not keep.any():
+        return empty, empty
+    return (ref_points.reshape(-1, 2)[keep].astype(np.float64),
+            cur_points.reshape(-1, 2)[keep].astype(np.float64))
+
+
+def resolve_detector(detector: str) -> str:
+    """Map ``"auto"`` to ``"sift"`` (as the reference code) when OpenCV has ``SIFT_create``, else ``"orb"``.
+
+    Raises:
+        ValueError: ``detector`` is not one of ``"auto"``, ``"sift"``, ``"orb"``.
+    """
+    if detector not in ("auto", "sift", "orb"):
+        raise ValueError(f"detector must be 'auto', 'sift' or 'orb', got {detector!r}.")
+    if detector == "auto":
+        return "sift" if hasattr(cv2, "SIFT_create") else "orb"
+    return detector
+
+
+class HomographyEstimator:
+    """Fit homographies between grey frames from matched SIFT or ORB features and RANSAC.
+
+    Features are matched with a brute-force matcher and Lowe's ratio test (``LOWE_RATIO``); with more
+    than ``MIN_MATCH_COUNT`` good matches ``cv2.findHomography`` (RANSAC) fits ``dst_homo_src``, the 3x3
+    matrix with ``x_dst ~ dst_homo_src @ x_src`` in pixel coordinates.
+
+    Args:
+        detector: ``"sift"``, ``"orb"`` or ``"auto"`` (SIFT when available).
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+    """
+
+    def __init__(self, detector: str = "auto", ransac_reproj_threshold: float = 3.0) -> None:
+        self.detector = resolve_detector(detector)
+        self.ransac_reproj_threshold = float(ransac_reproj_threshold)
+        if self.detector == "sift":
+            self._features = cv2.SIFT_create()
+            self._matcher = cv2.BFMatcher(cv2.NORM_L2)
+        else:
+            self._features = cv2.ORB_create(nfeatures=2000)
+            self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+
+    def describe(self, gray: np.ndarray) -> Tuple[np.ndarray, Optional[np.ndarray]]:
+        """Detect keypoints of an ``(H, W)`` uint8 frame: ``(points (N, 2) float32, descriptors or None)``."""
+        keypoints, descriptors = self._features.detectAndCompute(gray, None)
+        points = np.array([kp.pt for kp in keypoints], dtype=np.float32).reshape(-1, 2)
+        return points, descriptors
+
+    def fit(
+        self,
+        src: Tuple[np.ndarray, Optional[np.ndarray]],
+        dst: Tuple[np.ndarray, Optional[np.ndarray]],
+    ) -> Optional[np.ndarray]:
+        """Fit ``dst_homo_src`` (3x3 float64, ``[2, 2] == 1``) from two ``describe`` results, or ``None``."""
+        src_points, src_descriptors = src
+        dst_points, dst_descriptors = dst
+        if src_descriptors is None or dst_descriptors is None or len(dst_points) < 2:
+            return None
+        good = [pair[0] for pair in self._matcher.knnMatch(src_descriptors, dst_descriptors, k=2)
+                if len(pair) == 2 and pair[0].distance < LOWE_RATIO * pair[1].distance]
+        if len(good) <= MIN_MATCH_COUNT:
+            return None
+        src_matched = src_points[[m.queryIdx for m in good]].reshape(-1, 1, 2)
+        dst_matched = dst_points[[m.trainIdx for m in good]].reshape(-1, 1, 2)
+        dst_homo_src, _ = cv2.findHomography(src_matched, dst_matched, cv2.RANSAC,
+                                             self.ransac_reproj_threshold)
+        if dst_homo_src is None or not np.isfinite(dst_homo_src).all() or abs(dst_homo_src[2, 2]) < 1e-12:
+            return None
+        return dst_homo_src / dst_homo_src[2, 2]

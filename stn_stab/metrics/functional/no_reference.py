@@ -1,0 +1,343 @@
+"""No-reference stabilisation metrics of Liu et al. (2013), "Bundled camera paths", functional form.
+
+These are the cropping ratio, distortion value and stability score used by StabNet, DUT, DIFRINT and most
+learning-based stabilisers (their evaluation code derives from DIFRINT's ``metrics.py``), plus the
+interframe transformation fidelity (ITF). Homographies are fitted with OpenCV (SIFT when available, else
+ORB; Lowe ratio 0.7; ``cv2.findHomography`` RANSAC with a 3 px threshold). The ``*_from_homographies`` /
+``*_from_path`` functions hold the maths in plain differentiable torch (``torch.jit.script``-able); the
+video-level functions add the (non-differentiable) OpenCV estimation in front.
+
+Homographies are named after the frames they relate: ``out_homo_in`` maps pixel coordinates of an input
+(unstable) frame to the output (stabilised) frame, ``x_out ~ out_homo_in @ x_in``; ``next_homo_cur`` maps
+output frame ``t`` to output frame ``t + 1``.
+"""
+
+from typing import Dict, List, Tuple
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+from torchmetrics.functional.image import peak_signal_noise_ratio
+
+from stn_stab.metrics.functional._features import (
+    HomographyEstimator,
+    check_same_length,
+    check_video,
+    to_gray_uint8,
+)
+from stn_stab.metrics.functional.stab import low_frequency_energy_ratio
+
+
+def _check_homographies(homographies: Tensor, name: str) -> None:
+    if not homographies.is_floating_point():
+        raise TypeError(f"{name} must be a floating point tensor, got {homographies.dtype}.")
+    if homographies.dim() < 2 or homographies.shape[-1] != 3 or homographies.shape[-2] != 3:
+        raise ValueError(f"{name} must have shape (..., 3, 3), got {list(homographies.shape)}.")
+
+
+def _affine_part(homographies: Tensor) -> Tensor:
+    """``(..., 2, 2)`` upper-left block of the homographies normalised so that ``H[2, 2] == 1``."""
+    normalised = homographies / homographies[..., 2:3, 2:3]
+    return normalised[..., :2, :2]
+
+
+def cropping_ratio_from_homographies(out_homo_in: Tensor) -> Tensor:
+    """Per-frame cropping ratio ``min(1, 1 / s)``, ``s = sqrt(|det A|)`` the scale of the affine part ``A``.
+
+    An output that is the input zoomed by ``s`` (a centre crop to ``1 / s`` of the width and height, upscaled
+    back) keeps a fraction ``1 / s`` of the field of view along each axis. The reference code
+    (DIFRINT) reads ``s`` from the first row of ``A``; ``sqrt(|det A|)`` is the same for a similarity and is
+    the geometric mean of the axis scales otherwise. Values are clipped to 1 per frame (an output showing
+    more than the input, e.g. a zoom-out, does not count as better than no crop).
+
+    Args:
+        out_homo_in: ``(..., 3, 3)`` homographies from input to output frame pixels.
+
+    Returns:
+        ``(...)`` cropping ratios in ``(0, 1]``.
+    """
+    _check_homographies(out_homo_in, "out_homo_in")
+    scale = torch.sqrt(torch.abs(torch.linalg.det(_affine_part(out_homo_in))))
+    return torch.clamp(1.0 / scale, max=1.0)
+
+
+def distortion_from_homographies(out_homo_in: Tensor) -> Tensor:
+    """Per-frame distortion value: ratio of the smaller to the larger singular value of the affine part.
+
+    Liu et al. and the reference code take the ratio of the two eigenvalues of the affine part ``A``. Those
+    are complex as soon as ``A`` rotates, so we use its singular values (square roots of the eigenvalues of
+    ``A^T A``): they equal the eigenvalue magnitudes for a symmetric ``A`` (e.g. an anisotropic scale), are
+    insensitive to rotation, and give 1 for any similarity and ``0.8`` for a ``1.0 / 0.8`` axis scale.
+
+    Args:
+        out_homo_in: ``(..., 3, 3)`` homographies from input to output frame pixels.
+
+    Returns:
+        ``(...)`` distortion values in ``[0, 1]``, 1 = no anisotropic distortion.
+    """
+    _check_homographies(out_homo_in, "out_homo_in")
+    singular_values = torch.linalg.svdvals(_affine_part(out_homo_in))  # descending
+    return singular_values[..., 1] / singular_values[..., 0]
+
+
+def camera_path_from_homographies(next_homo_cur: Tensor) -> Tensor:
+    """Accumulate consecutive-frame homographies into a ``(tx, ty, angle)`` camera path.
+
+    ``t_homo_0 = next_homo_cur[t - 1] @ ... @ next_homo_cur[0]`` maps frame 0 to frame ``t``; from it the
+    path takes the translation ``(tx, ty)`` in pixels (``t_homo_0[:2, 2]`` after normalising ``[2, 2]`` to 1)
+    and the rotation ``atan2(h10, h00)`` in degrees, as the reference code does. Frame 0 gets the identity,
+    so the path has one sample per frame. (DIFRINT multiplies the steps in the opposite order and has no
+    frame-0 sample; for the near-translations between consecutive frames the scores barely differ.)
+
+    Args:
+        next_homo_cur: ``(T - 1, 3, 3)`` homographies from output frame ``t`` to frame ``t + 1``.
+
+    Returns:
+        ``(T, 3)`` path, columns ``tx`` (px), ``ty`` (px), ``angle`` (degrees).
+    """
+    _check_homographies(next_homo_cur, "next_homo_cur")
+    if next_homo_cur.dim() != 3:
+        raise ValueError(f"next_homo_cur must have shape (T - 1, 3, 3), got {list(next_homo_cur.shape)}.")
+    t_homo_0 = torch.eye(3, dtype=next_homo_cur.dtype, device=next_homo_cur.device)
+    accumulated: List[Tensor] = [t_homo_0]
+    for step in range(next_homo_cur.shape[0]):
+        t_homo_0 = next_homo_cur[step] @ t_homo_0
+        t_homo_0 = t_homo_0 / t_homo_0[2, 2]
+        accumulated.append(t_homo_0)
+    homographies = torch.stack(accumulated)
+    angle = torch.rad2deg(torch.atan2(homographies[:, 1, 0], homographies[:, 0, 0]))
+    return torch.stack([homographies[:, 0, 2], homographies[:, 1, 2], angle], dim=-1)
+
+
+def stability_score_from_path(path: Tensor, num_low: int = 5, eps: float = 1e-6) -> Dict[str, Tensor]:
+    """Stability scores of a ``(tx, ty, angle)`` path: low-frequency energy fractions, higher = more stable.
+
+    Each column is scored with :func:`~stn_stab.metrics.functional.stab.low_frequency_energy_ratio` (energy
+    of frequencies 1..5, i.e. the "2nd to 6th" with DC excluded, over the non-DC one-sided spectrum). The
+    translation score is the mean of the x and y scores (DIFRINT scores the magnitude ``sqrt(tx^2 + ty^2)``
+    instead; per-axis scores keep a pan in x from hiding shake in y). The video score follows Liu et al.:
+    the minimum of the translation and rotation scores; ``average`` is their mean, the "Avg" that
+    DIFRINT-derived tables report.
+
+    Args:
+        path: ``(T, 3)`` path from :func:`camera_path_from_homographies`, ``T >= 3``.
+        num_low: number of low frequencies.
+        eps: energy regulariser (px^2 for translation, deg^2 for rotation); motion far below ``sqrt(eps)``
+            counts as perfectly stable.
+
+    Returns:
+        Dict of scalar tensors in ``(0, 1]``: ``stability`` (the video score), ``translation``, ``rotation``,
+        ``translation_x``, ``translation_y``, ``average``.
+    """
+    if path.dim() != 2 or path.shape[-1] != 3:
+        raise ValueError(f"path must have shape (T, 3), got {list(path.shape)}.")
+    ratios = low_frequency_energy_ratio(path, num_low=num_low, eps=eps)
+    translation = 0.5 * (ratios[0] + ratios[1])
+    rotation = ratios[2]
+    return {
+        "stability": torch.minimum(translation, rotation),
+        "translation": translation,
+        "rotation": rotation,
+        "translation_x": ratios[0],
+        "translation_y": ratios[1],
+        "average": 0.5 * (translation + rotation),
+    }
+
+
+def estimate_homographies(
+    unstable: Tensor, stabilized: Tensor, detector: str = "auto", ransac_reproj_threshold: float = 3.0
+) -> Tuple[Tensor, Tensor]:
+    """Fit ``out_homo_in`` for every frame pair of an unstable input and its stabilised output.
+
+    When the output frames do not have the input's size they are first resized to it (bilinear), as the
+    reference code does, so a cropped output shows up as a zoom.
+
+    Args:
+        unstable: ``(T, C, H, W)`` float input video in ``[0, 1]``.
+        stabilized: ``(T, C, H', W')`` float output video in ``[0, 1]``.
+        detector: ``"sift"``, ``"orb"`` or ``"auto"``.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+
+    Returns:
+        ``(out_homo_in, valid)``: ``(T, 3, 3)`` float64 homographies (identity where the fit failed) and a
+        ``(T,)`` bool mask of successful fits, on the CPU.
+    """
+    check_video(unstable, "unstable")
+    check_video(stabilized, "stabilized")
+    check_same_length(unstable, stabilized, "unstable", "stabilized")
+    estimator = HomographyEstimator(detector, ransac_reproj_threshold)
+    height, width = unstable.shape[-2], unstable.shape[-1]
+    homographies = np.tile(np.eye(3), (unstable.shape[0], 1, 1))
+    valid = np.zeros(unstable.shape[0], dtype=bool)
+    for index in range(unstable.shape[0]):
+        out_gray = to_gray_uint8(stabilized[index])
+        if out_gray.shape != (height, width):
+            out_gray = cv2.resize(out_gray, (width, height), interpolation=cv2.INTER_LINEAR)
+        out_homo_in = estimator.fit(estimator.describe(to_gray_uint8(unstable[index])),
+                                    estimator.describe(out_gray))
+        if out_homo_in is not None:
+            homographies[index] = out_homo_in
+            valid[index] = True
+    return torch.from_numpy(homographies), torch.from_numpy(valid)
+
+
+def estimate_consecutive_homographies(
+    video: Tensor, detector: str = "auto", ransac_reproj_threshold: float = 3.0
+) -> Tuple[Tensor, Tensor]:
+    """Fit ``next_homo_cur`` between every pair of consecutive frames of a video.
+
+    Args:
+        video: ``(T, C, H, W)`` float video in ``[0, 1]``.
+        detector: ``"sift"``, ``"orb"`` or ``"auto"``.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+
+    Returns:
+        ``(next_homo_cur, valid)``: ``(T - 1, 3, 3)`` float64 homographies (identity where the fit failed,
+        i.e. such a step counts as no motion) and a ``(T - 1,)`` bool mask, on the CPU.
+    """
+    check_video(video, "video")
+    estimator = HomographyEstimator(detector, ransac_reproj_threshold)
+    num_pairs = video.shape[0] - 1
+    homographies = np.tile(np.eye(3), (max(num_pairs, 0), 1, 1))
+    valid = np.zeros(max(num_pairs, 0), dtype=bool)
+    current = estimator.describe(to_gray_uint8(video[0]))
+    for index in range(num_pairs):
+        following = estimator.describe(to_gray_uint8(video[index + 1]))
+        next_homo_cur = estimator.fit(current, following)
+        if next_homo_cur is not None:
+            homographies[index] = next_homo_cur
+            valid[index] = True
+        current = following
+    return torch.from_numpy(homographies), torch.from_numpy(valid)
+
+
+def _masked_mean_min(values: Tensor, valid: Tensor) -> Tuple[Tensor, Tensor]:
+    """Mean and min of ``values[valid]`` (NaN when nothing is valid)."""
+    kept = values[valid]
+    if kept.numel() == 0:
+        nan = torch.full((), float("nan"), dtype=values.dtype, device=values.device)
+        return nan, nan
+    return kept.mean(), kept.min()
+
+
+def cropping_ratio(
+    stabilized: Tensor, unstable: Tensor, detector: str = "auto", ransac_reproj_threshold: float = 3.0
+) -> Dict[str, Tensor]:
+    """Cropping ratio of a stabilised video against its unstable input (Liu et al. 2013).
+
+    Per frame :func:`cropping_ratio_from_homographies` of the fitted ``out_homo_in`` (see
+    :func:`estimate_homographies`); the video value is the mean over the frames with a successful fit (as
+    DIFRINT reports first), and the minimum is returned too. Range ``(0, 1]``, 1 = no crop.
+
+    Args:
+        stabilized: ``(T, C, H', W')`` float output video in ``[0, 1]``.
+        unstable: ``(T, C, H, W)`` float input video in ``[0, 1]``.
+        detector: ``"sift"``, ``"orb"`` or ``"auto"``.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+
+    Returns:
+        Dict of scalar tensors: ``cropping_ratio`` (mean), ``cropping_ratio_min``, ``num_failed`` (int64,
+        frames whose homography could not be fitted and were left out).
+    """
+    out_homo_in, valid = estimate_homographies(unstable, stabilized, detector, ransac_reproj_threshold)
+    mean, minimum = _masked_mean_min(cropping_ratio_from_homographies(out_homo_in), valid)
+    return {
+        "cropping_ratio": mean.to(stabilized.device, stabilized.dtype),
+        "cropping_ratio_min": minimum.to(stabilized.device, stabilized.dtype),
+        "num_failed": (~valid).sum().to(stabilized.device),
+    }
+
+
+def distortion_value(
+    stabilized: Tensor, unstable: Tensor, detector: str = "auto", ransac_reproj_threshold: float = 3.0
+) -> Dict[str, Tensor]:
+    """Distortion value of a stabilised video against its unstable input (Liu et al. 2013).
+
+    Per frame :func:`distortion_from_homographies` of the fitted ``out_homo_in``; the video value is the
+    minimum (worst frame) over frames with a successful fit, as in the standard definition; the mean is
+    returned too. Range ``[0, 1]``, 1 = no distortion.
+
+    Args:
+        stabilized: ``(T, C, H', W')`` float output video in ``[0, 1]``.
+        unstable: ``(T, C, H, W)`` float input video in ``[0, 1]``.
+        detector: ``"sift"``, ``"orb"`` or ``"auto"``.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+
+    Returns:
+        Dict of scalar tensors: ``distortion`` (min), ``distortion_mean``, ``num_failed`` (int64).
+    """
+    out_homo_in, valid = estimate_homographies(unstable, stabilized, detector, ransac_reproj_threshold)
+    mean, minimum = _masked_mean_min(distortion_from_homographies(out_homo_in), valid)
+    return {
+        "distortion": minimum.to(stabilized.device, stabilized.dtype),
+        "distortion_mean": mean.to(stabilized.device, stabilized.dtype),
+        "num_failed": (~valid).sum().to(stabilized.device),
+    }
+
+
+def stability_score(
+    stabilized: Tensor,
+    num_low: int = 5,
+    eps: float = 1e-6,
+    detector: str = "auto",
+    ransac_reproj_threshold: float = 3.0,
+) -> Dict[str, Tensor]:
+    """Stability score of a stabilised video (Liu et al. 2013); needs only the output.
+
+    Homographies between consecutive output frames (:func:`estimate_consecutive_homographies`) are
+    accumulated into a translation / rotation path (:func:`camera_path_from_homographies`) and scored in the
+    frequency domain (:func:`stability_score_from_path`). Range ``(0, 1]``, higher = more stable. The
+    number of frames must be at least 3, and with fewer than ``2 * num_low + 1`` frames every non-DC
+    frequency is "low" and all scores are 1, so use long enough videos (the literature uses whole clips).
+
+    Args:
+        stabilized: ``(T, C, H, W)`` float output video in ``[0, 1]``, ``T >= 3``.
+        num_low: number of low frequencies.
+        eps: energy regulariser, see :func:`stability_score_from_path`.
+        detector: ``"sift"``, ``"orb"`` or ``"auto"``.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+
+    Returns:
+        The dict of :func:`stability_score_from_path` plus ``num_failed`` (int64, consecutive pairs whose
+        homography could not be fitted and were taken as the identity).
+    """
+    check_video(stabilized, "stabilized")
+    if stabilized.shape[0] < 3:
+        raise ValueError(f"stability_score needs at least 3 frames, got {stabilized.shape[0]}.")
+    next_homo_cur, valid = estimate_consecutive_homographies(stabilized, detector, ransac_reproj_threshold)
+    scores = stability_score_from_path(camera_path_from_homographies(next_homo_cur), num_low=num_low, eps=eps)
+    out = {key: value.to(stabilized.device, stabilized.dtype) for key, value in scores.items()}
+    out["num_failed"] = (~valid).sum().to(stabilized.device)
+    return out
+
+
+def interframe_psnr(video: Tensor) -> Tensor:
+    """PSNR (dB, data range 1) between each frame and the next one.
+
+    Args:
+        video: ``(T, C, H, W)`` float video in ``[0, 1]``.
+
+    Returns:
+        ``(T - 1,)`` tensor (differentiable); ``+inf`` for identical consecutive frames.
+    """
+    check_video(video, "video")
+    if video.shape[0] < 2:
+        return video.new_zeros(0)
+    return peak_signal_noise_ratio(video[1:], video[:-1], data_range=1.0, reduction="none", dim=(1, 2, 3))
+
+
+def interframe_transformation_fidelity(stabilized: Tensor) -> Tensor:
+    """Interframe transformation fidelity: mean PSNR between consecutive output frames (higher = steadier).
+
+    Args:
+        stabilized: ``(T, C, H, W)`` float video in ``[0, 1]``, ``T >= 2``.
+
+    Returns:
+        Scalar tensor in dB (differentiable); ``+inf`` if any two consecutive frames are identical.
+    """
+    check_video(stabilized, "stabilized")
+    if stabilized.shape[0] < 2:
+        raise ValueError("interframe_transformation_fidelity needs at least 2 frames, "
+                         f"got {stabilized.shape[0]}.")
+    return interframe_psnr(stabilized).mean()

@@ -1,0 +1,129 @@
+"""MotionEstimator: frame-to-frame (and lagged) homographies of a video, batched."""
+
+
+from typing import List, Optional, Tuple
+
+import torch
+from torch import Tensor, nn
+
+from stn_stab.motion.checkpoint import load_localization
+from stn_stab.motion.localization import LocalizationNet, crop_normalized_to_frame_pixels, prepare_frames
+from stn_stab.motion.transformer import estimate_prepared
+
+
+def sanitize_homographies(homographies: Tensor) -> Tuple[Tensor, int]:
+    """Replace non-finite or degenerate homographies ``(..., 3, 3)`` by the identity.
+
+    Returns:
+        The cleaned homographies and how many were replaced (the CLI reports it in a warning).
+    """
+    flat = homographies.reshape(-1, 3, 3)
+    finite = torch.isfinite(flat).flatten(1).all(dim=1)
+    safe = torch.where(finite[:, None, None], flat, torch.zeros_like(flat))
+    det = torch.linalg.det(safe[:, :2, :2] / safe[:, 2:3, 2:3].clamp_min(1e-12))
+    good = finite & (det > 1e-3) & (det < 1e3)
+    eye = torch.eye(3, dtype=flat.dtype, device=flat.device).expand_as(flat)
+    cleaned = torch.where(good[:, None, None], safe, eye)
+    return cleaned.reshape(homographies.shape), int((~good).sum())
+
+
+class MotionEstimator(nn.Module):
+    """Estimate camera motion between video frames with the STN's localisation network.
+
+    ``estimator(frames)`` returns the frame-to-frame homographies ``prev_homo_cur`` ``(T - 1, 3, 3)``:
+    element ``t`` maps pixel coordinates of frame ``t + 1`` to frame ``t`` (so warping frame ``t + 1`` by it
+    aligns it to frame ``t``), in full-resolution pixel coordinates.
+
+    Args:
+        localization: the localisation network (:meth:`pretrained` loads the shipped one).
+        refine_iterations: iterative refinement steps per pair (see :func:`estimate_prepared`).
+        batch_size: frame pairs per network pass.
+    """
+
+    refine_iterations: int
+    batch_size: int
+
+    def __init__(self, localization: LocalizationNet, refine_iterations: int = 1, batch_size: int = 128) -> None:
+        super().__init__()
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if refine_iterations < 0:
+            raise ValueError(f"refine_iterations must be >= 0, got {refine_iterations}")
+        self.localization = localization
+        self.refine_iterations = refine_iterations
+        self.batch_size = batch_size
+
+    @classmethod
+    def pretrained(cls, refine_iterations: int = 1, batch_size: int = 128,
+                   weights: Optional[str] = None) -> "MotionEstimator":
+        """The estimator with the weights shipped inside the package (no download)."""
+        return cls(load_localization(weights), refine_iterations, batch_size)
+
+    def prepare(self, frames: Tensor) -> Tensor:
+        """Network inputs ``(T, 1, 120, 160)`` for frames ``(T, C, H, W)``; prepare once, pair many times."""
+        return prepare_frames(frames)
+
+    def estimate_pairs(self, ref_prepared: Tensor, cur_prepared: Tensor) -> Tensor:
+        """``ref_homo_cur_norm`` ``(N, 3, 3)`` for prepared pairs, in batches of ``batch_size``."""
+        out: List[Tensor] = []
+        for start in range(0, ref_prepared.shape[0], self.batch_size):
+            stop = start + self.batch_size
+            out.append(estimate_prepared(self.localization, ref_prepared[start:stop], cur_prepared[start:stop],
+                                         self.refine_iterations))
+        if len(out) == 0:
+            return torch.zeros(0, 3, 3, dtype=ref_prepared.dtype, device=ref_prepared.device)
+        return torch.cat(out, dim=0)
+
+    def to_pixels(self, homo_norm: Tensor, height: int, width: int) -> Tensor:
+        """Normalised network-crop homographies ``(N, 3, 3)`` to full-frame pixel coordinates."""
+        return crop_normalized_to_frame_pixels(homo_norm, height, width)
+
+    def lagged(self, frames: Tensor, lags: List[int]) -> Tuple[Tensor, Tensor]:
+        """Homographies between each frame and the frames ``lags`` before it, in one batched pass.
+
+        Args:
+            frames: ``(T, C, H, W)`` float in [0, 1].
+            lags: positive lags, e.g. ``[1, ..., 20]`` for the thesis's "previous n = 20 frames".
+
+        Returns:
+            ``past_homo_cur`` ``(T, L, 3, 3)`` (element ``[t, i]`` maps frame ``t`` to frame ``t - lags[i]``;
+            identity where that frame doesn't exist) and a validity mask ``(T, L)``.
+        """
+        _check_frames(frames)
+        num, height, width = frames.shape[0], frames.shape[-2], frames.shape[-1]
+        prepared = self.prepare(frames)
+        lag_t = torch.tensor(lags, dtype=torch.long, device=frames.device)
+        if lag_t.numel() == 0 or bool((lag_t < 1).any()):
+            raise ValueError(f"lags must be a non-empty list of positive integers, got {lags}")
+        cur_idx = torch.arange(num, device=frames.device)[:, None].expand(num, lag_t.numel())
+        ref_idx = cur_idx - lag_t[None, :]
+        valid = ref_idx >= 0
+        pairs_cur = cur_idx[valid]
+        pairs_ref = ref_idx[valid]
+        eye = torch.eye(3, dtype=frames.dtype, device=frames.device)
+        result = eye.expand(num, lag_t.numel(), 3, 3).clone()
+        if pairs_cur.numel() > 0:
+            homo = self.estimate_pairs(prepared[pairs_ref], prepared[pairs_cur])
+            result[valid] = self.to_pixels(homo, height, width)
+        return result, valid
+
+    def forward(self, frames: Tensor) -> Tensor:
+        """Frame-to-frame homographies ``prev_homo_cur`` ``(T - 1, 3, 3)`` for frames ``(T, 3, H, W)``."""
+        _check_frames(frames)
+        height, width = frames.shape[-2], frames.shape[-1]
+        prepared = self.prepare(frames)
+        homo = self.estimate_pairs(prepared[:-1], prepared[1:])
+        return self.to_pixels(homo, height, width)
+
+
+def _check_frames(frames: Tensor) -> None:
+    if not isinstance(frames, Tensor):
+        raise TypeError(f"frames must be a torch.Tensor, got {type(frames).__name__}")
+    if not frames.is_floating_point():
+        raise TypeError(f"frames must be a float tensor in [0, 1], got {frames.dtype}")
+    if frames.dim() != 4 or frames.shape[1] not in (1, 3):
+        raise ValueError(f"frames must have shape (T, C, H, W) with C in (1, 3), got {tuple(frames.shape)}")
+    if frames.shape[0] < 2:
+        raise ValueError(f"need at least 2 frames to estimate motion, got {frames.shape[0]}")
+    if frames.shape[-2] < 16 or frames.shape[-1] < 16:
+        raise ValueError(f"frames too small for the network: {frames.shape[-1]}x{frames.shape[-2]} (min 16x16)")

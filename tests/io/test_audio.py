@@ -1,0 +1,66 @@
+import av
+import pytest
+
+from stn_stab.io.audio import AudioPassthrough
+from stn_stab.io.errors import NotAVideoError
+
+
+def source_audio_times(path):
+    with av.open(path) as container:
+        return [float(p.dts * p.time_base) for p in container.demux(audio=0) if p.size > 0]
+
+
+def open_output(path):
+    """An output container with one video stream, as the writer sets it up (audio must be added next)."""
+    output = av.open(path, "w")
+    stream = output.add_stream("libx264", rate=25)
+    stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+    return output, stream
+
+
+class TestAudioPassthrough:
+    def test_mux_until_respects_the_time_limit(self, tmp_path, audio_mp4):
+        times = source_audio_times(audio_mp4.path)
+        output, _ = open_output(str(tmp_path / "out.mp4"))
+        audio = AudioPassthrough(audio_mp4.path, output)
+        assert audio.active and not audio.reencoded
+        audio.mux_until(0.5)
+        assert audio.packets_written == sum(t <= 0.5 for t in times)
+        audio.mux_until(0.5)  # nothing new before the same limit
+        assert audio.packets_written == sum(t <= 0.5 for t in times)
+        audio.finish()
+        assert audio.packets_written == len(times)
+        output.close()
+
+    def test_stream_copied_from_template(self, tmp_path, audio_mp4):
+        output, _ = open_output(str(tmp_path / "out.mkv"))
+        audio = AudioPassthrough(audio_mp4.path, output)
+        out_stream = output.streams.audio[0]
+        assert out_stream.codec_context.name == "aac"
+        assert out_stream.codec_context.sample_rate == 44100
+        audio.close()
+        output.close()
+
+    def test_inactive_without_audio(self, tmp_path, square_mp4):
+        output, _ = open_output(str(tmp_path / "out.mp4"))
+        audio = AudioPassthrough(square_mp4.path, output)
+        assert not audio.active
+        audio.mux_until(1.0)
+        audio.finish()
+        assert audio.packets_written == 0 and len(output.streams.audio) == 0
+        output.close()
+
+    def test_reencodes_codec_the_container_cannot_hold(self, tmp_path, pcm_u8_mkv):
+        output, _ = open_output(str(tmp_path / "out.mp4"))
+        assert "pcm_u8" not in output.supported_codecs
+        audio = AudioPassthrough(pcm_u8_mkv.path, output)
+        assert audio.reencoded
+        assert output.streams.audio[0].codec_context.name == "aac"
+        audio.close()
+        output.close()
+
+    def test_bad_source(self, tmp_path, garbage_mp4):
+        output, _ = open_output(str(tmp_path / "out.mp4"))
+        with pytest.raises(NotAVideoError):
+            AudioPassthrough(garbage_mp4, output)
+        output.close()
