@@ -8,8 +8,9 @@ trainer:
   strategy: auto
   num_nodes: 1
   precision: bf16-mixed
-  max_steps: 6000
+  max_steps: 4000
   max_epochs: -1
+  max_time: "00:01:10:00"
   val_check_interval: 500
   check_val_every_n_epoch: null
   limit_val_batches: 8

@@ -241,12 +241,15 @@ class RandomWarpPairs(Dataset):
         photometric: optional ``fn(pairs (B, 2, 3, H, W), generator) -> pairs`` applying the same change
             to both views of a pair (dark, low contrast, blur, noise...), e.g.
             ``stn_stab.data.procedural.photometric_augment``. Its randomness is drawn once per fetched batch.
+        augment_fraction: fraction of pairs that get ``photometric`` (the rest stay clean; it also halves
+            the augmentation's cost, which dominates data loading on a CPU).
         grey: render grey views ``(1, 120, 160)`` (what the network uses: 3x cheaper) instead of RGB.
         seed: base seed.
     """
 
     def __init__(self, source: Sequence[Tensor], length: int = 10000, jitter: Optional[JitterRange] = None,
-                 photometric: Optional[PhotometricFn] = None, grey: bool = False, seed: int = 0) -> None:
+                 photometric: Optional[PhotometricFn] = None, augment_fraction: float = 0.5, grey: bool = False,
+                 seed: int = 0) -> None:
         if length < 1:
             raise ValueError(f"length must be >= 1, got {length}")
         self.source = source
@@ -254,6 +257,9 @@ class RandomWarpPairs(Dataset):
         self.jitter = jitter if jitter is not None else JitterRange()
         self.photometric = photometric
         self.grey = grey
+        if not 0.0 <= augment_fraction <= 1.0:
+            raise ValueError(f"augment_fraction must be in [0, 1], got {augment_fraction}")
+        self.augment_fraction = augment_fraction
         self.seed = seed
         self.epoch = 0
 
@@ -264,7 +270,7 @@ class RandomWarpPairs(Dataset):
         """New random boxes and motions each epoch (called by the data module)."""
         self.epoch = epoch
 
-    def _sample(self, index: int) -> Tuple[torch.Generator, Tensor, Tensor, float, Tensor]:
+    def _sample(self, index: int) -> Tuple[torch.Generator, Tensor, Tensor, float, Tensor, bool]:
         gen = torch.Generator().manual_seed(hash((self.seed, self.epoch, index)) & 0x7FFFFFFF)
         image = self.source[int(torch.randint(len(self.source), (1,), generator=gen))]
         if bool(torch.rand(1, generator=gen) < 0.5):
@@ -274,7 +280,8 @@ class RandomWarpPairs(Dataset):
         ref_homo_cur_norm = sample_ref_homo_cur_norm(1, self.jitter, gen)[0]
         resize, view_homo_src = pair_geometry(image.shape[-2], image.shape[-1], ref_homo_cur_norm, gen,
                                               margin=self.jitter.reach())
-        return gen, _resize(image, resize), ref_homo_cur_norm, resize, view_homo_src
+        augment = bool(torch.rand(1, generator=gen) < self.augment_fraction)
+        return gen, _resize(image, resize), ref_homo_cur_norm, resize, view_homo_src, augment
 
     def __getitem__(self, index: int) -> Tuple[Tensor, Tensor, Tensor]:
         return self.__getitems__([index])[0]
@@ -289,11 +296,13 @@ class RandomWarpPairs(Dataset):
         for members in groups.values():
             images = torch.stack([samples[k][1] for k in members])
             views = _render(images, torch.stack([samples[k][4] for k in members]))
-            if self.photometric is not None:
-                channels = views.shape[2]
-                rgb = views.expand(-1, -1, 3, -1, -1) if channels == 1 else views
-                rgb = self.photometric(rgb, samples[members[0]][0])
-                views = rgb.mean(dim=2, keepdim=True) if channels == 1 else rgb
+            chosen = [j for j, k in enumerate(members) if samples[k][5]]
+            if self.photometric is not None and chosen:
+                sub = views[chosen]
+                channels = sub.shape[2]
+                rgb = sub.expand(-1, -1, 3, -1, -1) if channels == 1 else sub
+                rgb = self.photometric(rgb, samples[members[chosen[0]]][0])
+                views[chosen] = rgb.mean(dim=2, keepdim=True) if channels == 1 else rgb
             for j, k in enumerate(members):
                 out[k] = (views[j, 0], views[j, 1], samples[k][2])
         return out  # type: ignore[return-value]

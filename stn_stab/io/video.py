@@ -236,10 +236,10 @@ class VideoWriter:
     onto ``path`` by :meth:`close` only when everything succeeded; on an exception (inside the ``with``
     block, or while encoding) the temporary file is deleted and an existing ``path`` is left untouched.
 
-    Timing: with ``pts`` given to :meth:`write`, the frames keep those timestamps (in ``time_base``, which
-    is then required: pass the input's ``info.time_base``), so a variable frame rate is preserved. Without
-    ``pts`` the frames are spaced ``1 / fps`` apart. The muxer may store timestamps in a coarser unit of
-    its own (Matroska: 1 ms), rounding them.
+    Timing: with ``pts`` given to :meth:`write`, the frames keep those timestamps, read in ``time_base``
+    units (pass the input's ``info.time_base`` with the reader's pts), so a variable frame rate is
+    preserved. Without ``pts`` the frames are spaced ``1 / fps`` apart, starting at 0. The muxer may store
+    timestamps in a coarser unit of its own (Matroska: 1 ms), rounding them.
 
     Size: ``width`` x ``height`` is the size of the frames given to :meth:`write`. Pixel formats with
     subsampled chroma (``yuv420p`` needs even sizes) get the last row and/or column cropped, i.e. at most

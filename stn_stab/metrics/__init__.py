@@ -25,7 +25,7 @@ from stn_stab.metrics.functional.reference import (
     video_mse,
     video_ssim,
 )
-from stn_stab.metrics.functional.stab import stab
+from stn_stab.metrics.functional.stab import stab as stab_criterion
 from stn_stab.metrics.no_reference import (
     CroppingRatio,
     DistortionValue,
@@ -111,8 +111,8 @@ def evaluate_video_pair(
         results["distortion_mean"] = float(distortion_mean)
         results["homography_failed"] = int((~valid).sum())
     if camera_path is not None:
-        results["stab"] = float(stab(displacement["dx"].double(), displacement["dy"].double(),
-                                     camera_path.double(), alpha=alpha))
+        results["stab"] = float(stab_criterion(displacement["dx"].double(), displacement["dy"].double(),
+                                               camera_path.double(), alpha=alpha))
     return results
 
 

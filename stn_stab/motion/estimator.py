@@ -121,8 +121,8 @@ def _check_frames(frames: Tensor) -> None:
         raise TypeError(f"frames must be a torch.Tensor, got {type(frames).__name__}")
     if not frames.is_floating_point():
         raise TypeError(f"frames must be a float tensor in [0, 1], got {frames.dtype}")
-    if frames.dim() != 4 or frames.shape[1] not in (1, 3):
-        raise ValueError(f"frames must have shape (T, C, H, W) with C in (1, 3), got {tuple(frames.shape)}")
+    if frames.dim() != 4 or (frames.shape[1] != 1 and frames.shape[1] != 3):
+        raise ValueError(f"frames must have shape (T, C, H, W) with C in (1, 3), got {frames.shape}")
     if frames.shape[0] < 2:
         raise ValueError(f"need at least 2 frames to estimate motion, got {frames.shape[0]}")
     if frames.shape[-2] < 16 or frames.shape[-1] < 16:

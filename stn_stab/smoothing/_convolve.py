@@ -38,6 +38,8 @@ def causal_convolve(rows: Tensor, kernel: Tensor) -> Tensor:
         ``y``, ``(N, T)``, same dtype and device as ``rows``.
     """
     t = rows.shape[-1]
+    if rows.numel() == 0:  # no rows (B = 0 or P = 0): the FFT backends reject empty batches
+        return torch.zeros_like(rows)
     kernel = kernel[:t].to(dtype=rows.dtype, device=rows.device)
     n = _fft_length(t + kernel.shape[0] - 1)
     spectrum = torch.fft.rfft(rows, n=n) * torch.fft.rfft(kernel, n=n)

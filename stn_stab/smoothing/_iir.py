@@ -41,7 +41,7 @@ def _float64_tensor(values: List[float]) -> Tensor:
     result = torch.tensor(values, dtype=torch.float64)
     for _ in range(2):
         converted: List[float] = result.tolist()
-        residual = [value - approx for value, approx in zip(values, converted)]
+        residual = [values[i] - converted[i] for i in range(len(values))]
         result = result + torch.tensor(residual, dtype=torch.float64)
     return result
 

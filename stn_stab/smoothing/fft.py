@@ -31,7 +31,7 @@ def fft_lowpass(path: Tensor, cutoff_hz: float, fps: float = DEFAULT_FPS, detren
     check_trajectory(path)
     hz_to_normalized(cutoff_hz, fps)
     frames = path.shape[1]
-    if frames == 1:
+    if frames == 1 or path.numel() == 0:
         return path
     if detrend:
         ramp = torch.arange(frames, dtype=path.dtype, device=path.device).view(1, -1, 1) / (frames - 1)
@@ -41,7 +41,7 @@ def fft_lowpass(path: Tensor, cutoff_hz: float, fps: float = DEFAULT_FPS, detren
     spectrum = torch.fft.rfft(path - trend, dim=1)
     frequencies = torch.fft.rfftfreq(frames, d=1.0 / fps, dtype=path.dtype, device=path.device)
     keep = (frequencies <= cutoff_hz).to(path.dtype).view(1, -1, 1)
-    return torch.fft.irfft(spectrum * keep, n=frames, dim=1) + trend
+    return (torch.fft.irfft(spectrum * keep, n=frames, dim=1) + trend).contiguous()
 
 
 class FFTLowPass(nn.Module):

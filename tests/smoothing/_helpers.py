@@ -48,7 +48,7 @@ def check_input_errors(smooth: Callable[[Tensor], Tensor]) -> None:
 
 
 def check_shapes(smooth: Callable[[Tensor], Tensor]) -> None:
-    """Output shape, dtype and contiguity equal the input's for B >= 1, P in {1, 2, 8}, float32/64."""
+    """Output shape, dtype and contiguity equal the input's (B >= 1, P in {1, 2, 8}, float32/64, empty)."""
     for batch, frames, params in ((1, 40, 1), (3, 17, 2), (2, 64, 8), (1, 1, 8)):
         for dtype in (torch.float32, torch.float64):
             path = random_path(batch, frames, params, dtype)
@@ -57,6 +57,8 @@ def check_shapes(smooth: Callable[[Tensor], Tensor]) -> None:
             assert out.dtype == dtype
             assert out.is_contiguous()
             assert torch.isfinite(out).all()
+    for empty in ((0, 10, 2), (2, 10, 0)):
+        assert smooth(torch.zeros(empty)).shape == empty
 
 
 def check_batch_independent(smooth: Callable[[Tensor], Tensor]) -> None:

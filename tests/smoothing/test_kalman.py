@@ -89,9 +89,11 @@ class TestKalman:
         # The documented reading of the levels: a time constant of about sqrt(ratio) frames.
         time_constant = -1.0 / math.log(1.0 - gain)
         assert time_constant == pytest.approx(math.sqrt(ratio), rel=0.05)
-        # and the numpy filter's gain converges to it.
-        step = numpy_kalman(np.eye(1, 400).reshape(1, 400, 1)[:, ::-1].copy(), 1.0 / ratio, 1.0, False)
-        assert step[0, -1, 0] == pytest.approx(gain, rel=1e-9)
+        # The numpy filter's gain converges to it: an impulse at the last frame comes out times K_{T-1}.
+        impulse_at_end = np.zeros((1, 400, 1))
+        impulse_at_end[0, -1, 0] = 1.0
+        out = numpy_kalman(impulse_at_end, 1.0 / ratio, 1.0, False)
+        assert out[0, -1, 0] == pytest.approx(gain, rel=1e-9)
 
     def test_levels_order_smoothing(self):
         # Larger levels smooth more: less high-frequency energy left.

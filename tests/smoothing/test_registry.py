@@ -1,0 +1,62 @@
+import pytest
+import torch
+
+from stn_stab.smoothing import (
+    EWMA,
+    SMOOTHER_NAMES,
+    Butterworth,
+    DualEWMA,
+    DualMovingAverage,
+    FFTLowPass,
+    Gaussian,
+    Kalman,
+    MovingAverage,
+    build_smoother,
+)
+
+from ._helpers import random_path, script
+
+
+class TestBuildSmoother:
+    def test_types_and_levels(self):
+        assert build_smoother("moving_average", 20).window == 20
+        assert isinstance(build_smoother("moving_average", 20), MovingAverage)
+        assert build_smoother("moving_average", 20).causal
+        assert isinstance(build_smoother("dual_moving_average", 20), DualMovingAverage)
+        ewma = build_smoother("ewma", 20)
+        assert isinstance(ewma, EWMA) and ewma.alpha == pytest.approx(2.0 / 21.0)
+        assert isinstance(build_smoother("dual_ewma", 20), DualEWMA)
+        butterworth = build_smoother("butterworth", 70, fps=25.0)
+        assert isinstance(butterworth, Butterworth)
+        assert (butterworth.order, butterworth.cutoff_hz, butterworth.fps) == (2, pytest.approx(0.7), 25.0)
+        assert butterworth.zero_phase
+        assert (
+            isinstance(build_smoother("gaussian", 9), Gaussian) and build_smoother("gaussian", 9).sigma == 9.0
+        )
+        kalman = build_smoother("kalman", 50)
+        assert isinstance(kalman, Kalman) and kalman.prediction_error_covariance == 50.0
+        assert not kalman.smoother
+        fft = build_smoother("fft", 85)
+        assert isinstance(fft, FFTLowPass) and fft.cutoff_hz == pytest.approx(0.85)
+
+    @pytest.mark.parametrize("name", SMOOTHER_NAMES)
+    def test_every_name_smooths_and_scripts(self, name):
+        module = build_smoother(name, 6)
+        path = random_path(2, 90, 8)
+        out = module(path)
+        assert out.shape == path.shape
+        # Every filter removes jitter: the frame-to-frame differences shrink.
+        assert float(out.diff(dim=1).pow(2).mean()) < float(path.diff(dim=1).pow(2).mean())
+        torch.testing.assert_close(script(module)(path), out, atol=1e-12, rtol=0.0)
+
+    def test_errors(self):
+        with pytest.raises(ValueError, match="unknown smoother"):
+            build_smoother("median", 5)
+        with pytest.raises(ValueError, match="whole number"):
+            build_smoother("moving_average", 2.5)
+        with pytest.raises(ValueError, match="whole number"):
+            build_smoother("dual_ewma", 7.5)
+        with pytest.raises(ValueError, match="Nyquist"):
+            build_smoother("butterworth", 1500)
+        with pytest.raises(ValueError, match="span"):
+            build_smoother("ewma", 0.5)
