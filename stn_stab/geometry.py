@@ -41,12 +41,13 @@ def check_homography(dst_homo_src: Tensor, name: str = "homography") -> None:
     if not dst_homo_src.is_floating_point():
         raise TypeError(f"{name} must be a floating-point tensor, got {dst_homo_src.dtype}")
     if dst_homo_src.dim() < 2 or dst_homo_src.shape[-2:] != (3, 3):
-        raise ValueError(f"{name} must have shape (..., 3, 3), got {tuple(dst_homo_src.shape)}")
+        raise ValueError(f"{name} must have shape (..., 3, 3), got {list(dst_homo_src.shape)}")
     if not bool(torch.isfinite(dst_homo_src).all()):
         raise ValueError(f"{name} contains NaN or inf")
+    singular_eps = 1e-12  # _SINGULAR_EPS; TorchScript can't read module globals
     det = torch.linalg.det(dst_homo_src.detach().double())
-    if bool((det.abs() < _SINGULAR_EPS).any()):
-        raise ValueError(f"{name} is singular (|det| < {_SINGULAR_EPS})")
+    if bool((det.abs() < singular_eps).any()):
+        raise ValueError(f"{name} is singular (|det| < {singular_eps})")
 
 
 def _check_last_dim(x: Tensor, size: int, name: str) -> None:
@@ -55,7 +56,7 @@ def _check_last_dim(x: Tensor, size: int, name: str) -> None:
     if not x.is_floating_point():
         raise TypeError(f"{name} must be a floating-point tensor, got {x.dtype}")
     if x.dim() < 1 or x.shape[-1] != size:
-        raise ValueError(f"{name} must have shape (..., {size}), got {tuple(x.shape)}")
+        raise ValueError(f"{name} must have shape (..., {size}), got {list(x.shape)}")
 
 
 def params_to_homography(params: Tensor) -> Tensor:
@@ -124,7 +125,7 @@ def corners_to_homography(corner_offsets: Tensor, corners_src: Tensor) -> Tensor
     """
     _check_last_dim(corner_offsets, 2, "corner_offsets")
     if corner_offsets.dim() != 3 or corner_offsets.shape[1] != 4:
-        raise ValueError(f"corner_offsets must have shape (B, 4, 2), got {tuple(corner_offsets.shape)}")
+        raise ValueError(f"corner_offsets must have shape (B, 4, 2), got {list(corner_offsets.shape)}")
     src = corners_src.to(corner_offsets).expand_as(corner_offsets)
     return get_perspective_transform(src, src + corner_offsets)
 

@@ -26,6 +26,8 @@ __all__ = ["random_shake_path", "shake_to_homography", "homography_to_shake", "R
 @torch.jit.ignore
 def _generator_device(generator: torch.Generator) -> torch.device:
     # TorchScript cannot read Generator.device; random numbers must be made on the generator's device.
+    if not isinstance(generator, torch.Generator):
+        raise TypeError(f"generator must be a torch.Generator, got {type(generator).__name__}")
     return generator.device
 
 

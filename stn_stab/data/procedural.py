@@ -40,6 +40,8 @@ __all__ = [
 @torch.jit.ignore
 def _generator_device(generator: torch.Generator) -> torch.device:
     # TorchScript cannot read Generator.device; random numbers must be made on the generator's device.
+    if not isinstance(generator, torch.Generator):
+        raise TypeError(f"generator must be a torch.Generator, got {type(generator).__name__}")
     return generator.device
 
 
@@ -75,11 +77,6 @@ def _uniform(shape: List[int], low: float, high: float, generator: torch.Generat
 def _check_size(height: int, width: int) -> None:
     if height < 2 or width < 2:
         raise ValueError(f"height and width must be >= 2, got {height}x{width}")
-
-
-def _check_generator(generator: torch.Generator) -> None:
-    if not isinstance(generator, torch.Generator):
-        raise TypeError(f"generator must be a torch.Generator, got {type(generator).__name__}")
 
 
 def _check_probability(p: float, name: str) -> None:

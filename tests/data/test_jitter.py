@@ -88,6 +88,8 @@ class TestRandomShakePath:
             random_shake_path(5, gen(0), pool=torch.zeros(0, 4))
         with pytest.raises(TypeError):
             random_shake_path(5, gen(0), pool=torch.zeros(3, 4, dtype=torch.long))
+        with pytest.raises(TypeError, match="torch.Generator"):
+            random_shake_path(5, 0)
 
 
 class TestShakeToHomography:

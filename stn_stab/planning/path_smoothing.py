@@ -1,0 +1,57 @@
+"""Frame-position smoothing (thesis Eq. 2.1, Ch. 7): low-pass the accumulated path, correct the difference."""
+
+from typing import List
+
+import torch
+from torch import Tensor, nn
+
+from stn_stab.planning.camera_path import PATH_MODELS, accumulate_path, homographies_from_path, path_from_homographies
+
+
+def plan_path_smoothing(prev_homo_cur: Tensor, smoother: nn.Module, model: str, height: int,
+                        width: int) -> Tensor:
+    """Corrections ``stable_homo_cur`` ``(T, 3, 3)`` from frame-to-frame motion ``(T - 1, 3, 3)``."""
+    first_homo_cur = accumulate_path(prev_homo_cur)                            # X_act
+    path = path_from_homographies(first_homo_cur, model, height, width)
+    smooth_path = smoother(path.unsqueeze(0)).squeeze(0)                       # X_lpf
+    first_homo_stable = homographies_from_path(smooth_path, model, height, width)
+    if model != "translation":
+        first_homo_cur = homographies_from_path(path, model, height, width)   # the projected actual path
+    # the virtual stable camera at t sees frame t through X_lpf^-1 X_act (Eq. 2.1's V_cor as a warp)
+    stable_homo_cur = torch.linalg.solve(first_homo_stable, first_homo_cur)
+    return stable_homo_cur / stable_homo_cur[:, 2:3, 2:3]
+
+
+class PathSmoothingPlanner(nn.Module):
+    """Plan corrections by smoothing the accumulated camera path (frame-position smoothing, Eq. 2.1).
+
+    The accumulated global motion ``X_act`` is parameterised by ``model`` (translation, similarity or the
+    8 homography parameters), each parameter is low-passed by ``smoother`` (any ``(B, T, P)`` filter of
+    :mod:`stn_stab.smoothing`) into ``X_lpf``, and each frame is warped from ``X_act`` onto ``X_lpf``.
+
+    Args:
+        smoother: the path filter.
+        model: ``"translation"``, ``"similarity"`` or ``"homography"``.
+    """
+
+    lags: List[int]
+    model: str
+
+    def __init__(self, smoother: nn.Module, model: str = "similarity") -> None:
+        super().__init__()
+        if model not in PATH_MODELS:
+            raise ValueError(f"model must be one of {PATH_MODELS}, got {model!r}")
+        self.smoother = smoother
+        self.model = model
+        self.lags = [1]
+
+    def forward(self, past_homo_cur: Tensor, valid: Tensor, height: int, width: int) -> Tensor:
+        """Corrections ``stable_homo_cur`` ``(T, 3, 3)``.
+
+        Args:
+            past_homo_cur: ``(T, 1, 3, 3)`` motion to the previous frame (row 0 unused).
+            valid: ``(T, 1)`` validity mask (unused: row 0 is the only invalid one).
+            height: frame height in pixels.
+            width: frame width in pixels.
+        """
+        return plan_path_smoothing(past_homo_cur[1:, 0], self.smoother, self.model, height, width)
