@@ -8,6 +8,7 @@ from torch import Tensor, nn
 
 from stn_stab.motion.checkpoint import load_localization
 from stn_stab.motion.localization import LocalizationNet, crop_normalized_to_frame_pixels, prepare_frames
+from stn_stab.motion.refine import lucas_kanade_refine
 from stn_stab.motion.transformer import estimate_prepared
 
 
@@ -34,30 +35,43 @@ class MotionEstimator(nn.Module):
     element ``t`` maps pixel coordinates of frame ``t + 1`` to frame ``t`` (so warping frame ``t + 1`` by it
     aligns it to frame ``t``), in full-resolution pixel coordinates.
 
+    Each pair is estimated by the localisation network (optionally refined by re-estimating the residual,
+    ``refine_iterations``), then by direct Gauss-Newton refinement on the images
+    (:func:`stn_stab.motion.refine.lucas_kanade_refine`, ``lk_coarse_iterations`` at half resolution then
+    ``lk_iterations`` at 160x120; both 0 = the network alone).
+
     Args:
         localization: the localisation network (:meth:`pretrained` loads the shipped one).
-        refine_iterations: iterative refinement steps per pair (see :func:`estimate_prepared`).
-        batch_size: frame pairs per network pass.
+        refine_iterations: network refinement steps per pair (see :func:`estimate_prepared`).
+        batch_size: frame pairs per pass.
+        lk_iterations: Gauss-Newton steps at 160x120.
+        lk_coarse_iterations: Gauss-Newton steps at 80x60 before those.
     """
 
     refine_iterations: int
     batch_size: int
+    lk_iterations: int
+    lk_coarse_iterations: int
 
-    def __init__(self, localization: LocalizationNet, refine_iterations: int = 1, batch_size: int = 128) -> None:
+    def __init__(self, localization: LocalizationNet, refine_iterations: int = 0, batch_size: int = 32,
+                 lk_iterations: int = 2, lk_coarse_iterations: int = 3) -> None:
         super().__init__()
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        if refine_iterations < 0:
-            raise ValueError(f"refine_iterations must be >= 0, got {refine_iterations}")
+        if refine_iterations < 0 or lk_iterations < 0 or lk_coarse_iterations < 0:
+            raise ValueError("iteration counts must be >= 0, got "
+                             f"{refine_iterations}, {lk_iterations}, {lk_coarse_iterations}")
         self.localization = localization
         self.refine_iterations = refine_iterations
         self.batch_size = batch_size
+        self.lk_iterations = lk_iterations
+        self.lk_coarse_iterations = lk_coarse_iterations
 
     @classmethod
-    def pretrained(cls, refine_iterations: int = 1, batch_size: int = 128,
-                   weights: Optional[str] = None) -> "MotionEstimator":
+    def pretrained(cls, refine_iterations: int = 0, batch_size: int = 32, weights: Optional[str] = None,
+                   lk_iterations: int = 2, lk_coarse_iterations: int = 3) -> "MotionEstimator":
         """The estimator with the weights shipped inside the package (no download)."""
-        return cls(load_localization(weights), refine_iterations, batch_size)
+        return cls(load_localization(weights), refine_iterations, batch_size, lk_iterations, lk_coarse_iterations)
 
     def prepare(self, frames: Tensor) -> Tensor:
         """Network inputs ``(T, 1, 120, 160)`` for frames ``(T, C, H, W)``; prepare once, pair many times."""
@@ -68,8 +82,9 @@ class MotionEstimator(nn.Module):
         out: List[Tensor] = []
         for start in range(0, ref_prepared.shape[0], self.batch_size):
             stop = start + self.batch_size
-            out.append(estimate_prepared(self.localization, ref_prepared[start:stop], cur_prepared[start:stop],
-                                         self.refine_iterations))
+            ref, cur = ref_prepared[start:stop], cur_prepared[start:stop]
+            homo = estimate_prepared(self.localization, ref, cur, self.refine_iterations)
+            out.append(lucas_kanade_refine(ref, cur, homo, self.lk_iterations, self.lk_coarse_iterations))
         if len(out) == 0:
             return torch.zeros(0, 3, 3, dtype=ref_prepared.dtype, device=ref_prepared.device)
         return torch.cat(out, dim=0)

@@ -1,0 +1,173 @@
+"""Direct (Lucas-Kanade / Gauss-Newton) refinement of the STN's estimate, as a differentiable layer.
+
+The localisation network gives a robust estimate from any starting point, but regressing 8 numbers from
+a 160x120 pair has a floor of about a pixel. Starting from it, a few Gauss-Newton steps on the
+photometric error between ``ref`` and the warped ``cur`` reach sub-pixel accuracy (the classical
+complement of a learned initialisation, as in CLKN / deep Lucas-Kanade). Each step is plain torch
+(warp, gradients, an 8x8 solve), so gradients still flow back to the network.
+"""
+
+from typing import Tuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+
+
+def _pix_from_norm(height: int, width: int, like: Tensor) -> Tensor:
+    m = torch.zeros(3, 3, dtype=like.dtype, device=like.device)
+    m[0, 0] = (width - 1) / 2.0
+    m[0, 2] = (width - 1) / 2.0
+    m[1, 1] = (height - 1) / 2.0
+    m[1, 2] = (height - 1) / 2.0
+    m[2, 2] = 1.0
+    return m
+
+
+def _smooth(images: Tensor) -> Tensor:
+    # binomial 5-tap blur (sigma ~1 px): widens the basin of convergence and tames noise
+    k1 = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0], dtype=images.dtype, device=images.device) / 16.0
+    kx = k1.reshape(1, 1, 1, 5)
+    ky = k1.reshape(1, 1, 5, 1)
+    x = F.pad(images, [2, 2, 2, 2], mode="replicate")
+    return F.conv2d(F.conv2d(x, kx), ky)
+
+
+def _gradients(images: Tensor) -> Tuple[Tensor, Tensor]:
+    x = F.pad(images, [1, 1, 1, 1], mode="replicate")
+    gx = 0.5 * (x[:, :, 1:-1, 2:] - x[:, :, 1:-1, :-2])
+    gy = 0.5 * (x[:, :, 2:, 1:-1] - x[:, :, :-2, 1:-1])
+    return gx, gy
+
+
+def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor, iterations: int,
+                  huber: float, damping: float, margin: int) -> Tensor:
+    """Refine ``ref_homo_cur_norm`` ``(B, 3, 3)`` by Gauss-Newton on the photometric error.
+
+    Args:
+        ref_prepared: ``(B, 1, 120, 160)`` standardised grey reference images (see ``prepare_frames``).
+        cur_prepared: ``(B, 1, 120, 160)`` standardised grey current images.
+        ref_homo_cur_norm: ``(B, 3, 3)`` initial motion, normalised network coordinates.
+        iterations: Gauss-Newton steps.
+        huber: Huber threshold on the residual (in standard deviations) against moving objects.
+        damping: Levenberg-Marquardt damping, relative to the diagonal of the normal matrix.
+        margin: pixels at the border ignored (where the warp samples outside ``cur``).
+
+    Returns:
+        ``(B, 3, 3)`` refined ``ref_homo_cur_norm``.
+    """
+    height, width = ref_prepared.shape[-2], ref_prepared.shape[-1]
+    ref = _smooth(ref_prepared)
+    cur = _smooth(cur_prepared)
+    gx, gy = _gradients(cur)
+    stack = torch.cat([cur, gx, gy], dim=1)                                      # (B, 3, H, W)
+    dtype, device = ref.dtype, ref.device
+    ys, xs = torch.meshgrid(torch.arange(height, dtype=dtype, device=device),
+                            torch.arange(width, dtype=dtype, device=device), indexing="ij")
+    u = xs.reshape(1, -1)
+    v = ys.reshape(1, -1)
+    inner = torch.zeros(height, width, dtype=dtype, device=device)
+    inner[margin:height - margin, margin:width - margin] = 1.0
+    inner = inner.reshape(1, -1)
+    target = ref.reshape(ref.shape[0], -1)
+    # G = cur_homo_ref maps ref pixels into cur; the warped cur is cur(G x)
+    pix_from_norm = _pix_from_norm(height, width, ref)
+    norm_from_pix = torch.linalg.inv(pix_from_norm)
+    cur_homo_ref = torch.linalg.inv(pix_from_norm @ ref_homo_cur_norm @ norm_from_pix)
+    cur_homo_ref = cur_homo_ref / cur_homo_ref[:, 2:3, 2:3]
+    eye8 = torch.eye(8, dtype=dtype, device=device)
+    for _ in range(iterations):
+        g = cur_homo_ref
+        w = g[:, 2, 0:1] * u + g[:, 2, 1:2] * v + g[:, 2, 2:3]
+        xp = (g[:, 0, 0:1] * u + g[:, 0, 1:2] * v + g[:, 0, 2:3]) / w
+        yp = (g[:, 1, 0:1] * u + g[:, 1, 1:2] * v + g[:, 1, 2:3]) / w
+        # sample cur and its gradients at G x directly (one grid_sample, no matrix inverse)
+        grid = torch.stack([xp * (2.0 / (width - 1)) - 1.0, yp * (2.0 / (height - 1)) - 1.0], dim=-1)
+        warped = F.grid_sample(stack, grid.reshape(-1, height, width, 2), mode="bilinear", padding_mode="zeros",
+                               align_corners=True).reshape(stack.shape[0], 3, -1)
+        value, wgx, wgy = warped[:, 0], warped[:, 1], warped[:, 2]
+        inside = ((xp >= 0) & (xp <= width - 1) & (yp >= 0) & (yp <= height - 1)).to(dtype)
+        uw = u / w
+        vw = v / w
+        iw = 1.0 / w
+        zeros = torch.zeros_like(xp)
+        jx = torch.stack([uw, vw, iw, zeros, zeros, zeros, -uw * xp, -vw * xp], dim=-1)
+        jy = torch.stack([zeros, zeros, zeros, uw, vw, iw, -uw * yp, -vw * yp], dim=-1)
+        jac = wgx[..., None] * jx + wgy[..., None] * jy                           # (B, N, 8)
+        residual = value - target
+        abs_r = residual.abs()
+        robust = torch.where(abs_r <= huber, torch.ones_like(abs_r), huber / abs_r.clamp_min(1e-12))
+        weight = robust * inside * inner
+        jw = jac * weight[..., None]
+        normal = jw.transpose(1, 2) @ jac                                          # (B, 8, 8)
+        rhs = -(jw.transpose(1, 2) @ residual[..., None])                         # (B, 8, 1)
+        diag = torch.diagonal(normal, dim1=1, dim2=2)
+        normal = normal + damping * torch.diag_embed(diag) + 1e-6 * eye8
+        step = torch.linalg.solve(normal, rhs).squeeze(-1)
+        delta = torch.cat([step, torch.zeros_like(step[:, :1])], dim=1).reshape(-1, 3, 3)
+        cur_homo_ref = cur_homo_ref + delta
+    return norm_from_pix @ torch.linalg.inv(cur_homo_ref) @ pix_from_norm
+
+
+def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor,
+                        iterations: int = 3, coarse_iterations: int = 3, huber: float = 0.5,
+                        damping: float = 1e-3, margin: int = 4, max_shift: float = 0.1) -> Tensor:
+    """Refine ``ref_homo_cur_norm`` ``(B, 3, 3)`` by Gauss-Newton on the photometric error, coarse to fine.
+
+    Args:
+        ref_prepared: ``(B, 1, h, w)`` standardised grey reference images (``prepare_frames``: 120x160).
+        cur_prepared: ``(B, 1, h, w)`` standardised grey current images.
+        ref_homo_cur_norm: ``(B, 3, 3)`` initial motion in normalised coordinates (resolution independent).
+        iterations: Gauss-Newton steps at full resolution.
+        coarse_iterations: steps at half resolution first (4x cheaper, wider basin).
+        huber: Huber threshold on the residual (in standard deviations) against moving objects.
+        damping: Levenberg-Marquardt damping, relative to the diagonal of the normal matrix.
+        margin: pixels at the border ignored.
+        max_shift: a refinement that moves a corner further than this (normalised units; 0.1 = 8 px at
+            160 px) is treated as diverged and the initial estimate is kept.
+
+    Returns:
+        ``(B, 3, 3)`` refined ``ref_homo_cur_norm``.
+    """
+    homo = ref_homo_cur_norm
+    if coarse_iterations + iterations == 0:
+        return homo
+    if coarse_iterations > 0:
+        homo = _gauss_newton(F.avg_pool2d(ref_prepared, 2), F.avg_pool2d(cur_prepared, 2), homo,
+                             coarse_iterations, huber, damping, max(margin // 2, 1))
+    if iterations > 0:
+        homo = _gauss_newton(ref_prepared, cur_prepared, homo, iterations, huber, damping, margin)
+    return _keep_if_diverged(ref_homo_cur_norm, homo, max_shift)
+
+
+def _keep_if_diverged(initial: Tensor, refined: Tensor, max_shift: float) -> Tensor:
+    """Fall back to ``initial`` where refinement blew up (non-finite) or moved a corner by > ``max_shift``
+    normalised units: Gauss-Newton can run away on textureless or occluded pairs; the network cannot."""
+    corners = torch.tensor([[-1.0, -1.0, 1.0], [1.0, -1.0, 1.0], [1.0, 1.0, 1.0], [-1.0, 1.0, 1.0]],
+                           dtype=initial.dtype, device=initial.device)
+    a = corners @ initial.transpose(1, 2)
+    b = corners @ refined.transpose(1, 2)
+    moved = torch.linalg.vector_norm(a[..., :2] / a[..., 2:3] - b[..., :2] / b[..., 2:3], dim=-1).amax(dim=-1)
+    ok = torch.isfinite(refined).flatten(1).all(dim=1) & (moved <= max_shift)
+    return torch.where(ok[:, None, None], refined, initial)
+
+
+class LucasKanadeRefiner(nn.Module):
+    """Module form of :func:`lucas_kanade_refine` (both iteration counts 0 = off)."""
+
+    iterations: int
+    coarse_iterations: int
+    huber: float
+
+    def __init__(self, iterations: int = 3, coarse_iterations: int = 3, huber: float = 0.5) -> None:
+        super().__init__()
+        if iterations < 0 or coarse_iterations < 0:
+            raise ValueError(f"iterations must be >= 0, got {iterations}, {coarse_iterations}")
+        self.iterations = iterations
+        self.coarse_iterations = coarse_iterations
+        self.huber = huber
+
+    def forward(self, ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor) -> Tensor:
+        return lucas_kanade_refine(ref_prepared, cur_prepared, ref_homo_cur_norm, self.iterations,
+                                   self.coarse_iterations, self.huber)

@@ -1,0 +1,96 @@
+"""Run a StabilizerModule's stages over a stream of frame batches, with memory bounded by one batch.
+
+Pass 1 (:func:`estimate_stream`) keeps only the network inputs (120x160 grey) of the last ``max(lags)``
+frames; the plan needs only the small motion array; pass 2 (:func:`render_stream`) renders batch by batch.
+"""
+
+from typing import Callable, Iterable, Iterator, List, Optional, Tuple
+
+import torch
+from torch import Tensor
+
+from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies
+from stn_stab.stabilizer import StabilizerModule
+
+
+class StreamedMotion:
+    """Motion of a whole video: ``past_homo_cur`` ``(T, L, 3, 3)``, ``valid`` ``(T, L)``, and how many
+    network estimates were non-finite or degenerate and replaced by the identity (``num_replaced``)."""
+
+    def __init__(self, past_homo_cur: Tensor, valid: Tensor, num_replaced: int) -> None:
+        self.past_homo_cur = past_homo_cur
+        self.valid = valid
+        self.num_replaced = num_replaced
+
+
+@torch.no_grad()
+def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags: List[int],
+                    on_batch: Optional[Callable[[int], None]] = None) -> StreamedMotion:
+    """Estimate the lagged motion of a video given as an iterable of frame batches ``(N, C, H, W)``.
+
+    Args:
+        batches: consecutive frame batches, float in [0, 1], all of the same size.
+        estimator: the motion estimator.
+        lags: frame lags to estimate (e.g. ``[1]`` or ``1..20``).
+        on_batch: called with the number of frames after each batch (progress bars).
+
+    Returns:
+        The motion, as :meth:`MotionEstimator.lagged` would give on the whole video.
+    """
+    max_lag = max(lags)
+    history: Optional[Tensor] = None        # prepared frames t - max_lag .. t - 1
+    rows: List[Tensor] = []
+    valid_rows: List[Tensor] = []
+    replaced = 0
+    seen = 0
+    height = width = -1
+    for frames in batches:
+        if frames.dim() != 4 or frames.shape[0] == 0:
+            raise ValueError(f"each batch must be (N, C, H, W) with N > 0, got {tuple(frames.shape)}")
+        if height < 0:
+            height, width = frames.shape[-2], frames.shape[-1]
+        prepared = estimator.prepare(frames)
+        window = prepared if history is None else torch.cat([history, prepared], dim=0)
+        offset = window.shape[0] - prepared.shape[0]      # index of this batch's first frame in `window`
+        num = prepared.shape[0]
+        eye = torch.eye(3, dtype=frames.dtype, device=frames.device)
+        batch_homo = eye.expand(num, len(lags), 3, 3).clone()
+        batch_valid = torch.zeros(num, len(lags), dtype=torch.bool, device=frames.device)
+        cur_idx: List[int] = []
+        ref_idx: List[int] = []
+        slots: List[Tuple[int, int]] = []
+        for j in range(num):
+            for k, lag in enumerate(lags):
+                if seen + j - lag >= 0:
+                    cur_idx.append(offset + j)
+                    ref_idx.append(offset + j - lag)
+                    slots.append((j, k))
+        if slots:
+            homo = estimator.estimate_pairs(window[ref_idx], window[cur_idx])
+            homo, bad = sanitize_homographies(estimator.to_pixels(homo, height, width))
+            replaced += bad
+            rows_j = torch.tensor([s[0] for s in slots], device=frames.device)
+            cols_k = torch.tensor([s[1] for s in slots], device=frames.device)
+            batch_homo[rows_j, cols_k] = homo.to(frames.dtype)
+            batch_valid[rows_j, cols_k] = True
+        rows.append(batch_homo)
+        valid_rows.append(batch_valid)
+        history = window[-max_lag:]
+        seen += num
+        if on_batch is not None:
+            on_batch(num)
+    if not rows:
+        raise ValueError("the stream held no frames")
+    return StreamedMotion(torch.cat(rows, dim=0), torch.cat(valid_rows, dim=0), replaced)
+
+
+@torch.no_grad()
+def render_stream(batches: Iterable[Tensor], module: StabilizerModule, corrections: Tensor) -> Iterator[Tensor]:
+    """Render consecutive frame batches with their planned corrections ``(T, 3, 3)``."""
+    start = 0
+    for frames in batches:
+        stop = start + frames.shape[0]
+        if stop > corrections.shape[0]:
+            raise ValueError(f"the stream has more frames than the plan ({corrections.shape[0]})")
+        yield module.render(frames, corrections[start:stop].to(device=frames.device, dtype=frames.dtype))
+        start = stop

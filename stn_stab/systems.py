@@ -1,0 +1,81 @@
+"""The thesis's stabilisers (Ch. 5, 6, 7), selectable by name."""
+
+from typing import Dict, List, Optional
+
+from stn_stab.motion.estimator import MotionEstimator
+from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathSmoothingPlanner
+from stn_stab.smoothing import build_smoother
+from stn_stab.smoothing.units import TABLE_7_2_HOMOGRAPHY, TABLE_7_3_TRANSLATION
+from stn_stab.stabilizer import StabilizerModule
+
+#: method name -> one-line description
+METHODS: Dict[str, str] = {
+    "homography-ma": "Ch. 5 output i: mean of the homographies to the previous n frames, scale clamp, warp",
+    "homography-ma-dual": "Ch. 5 output ii: mean of the n and n/2 means, scale clamp, warp",
+    "translation-ewma": "Ch. 6 output i: EWMA of the translations to the previous n frames, integer shift",
+    "translation-ewma-dual": "Ch. 6 output ii: mean of the n and n/2 EWMAs, integer shift",
+    "homography-filter": "Ch. 7: low-pass every homography parameter of the accumulated path, warp",
+    "translation-filter": "Ch. 7: low-pass the accumulated x/y translation, integer shift",
+    "similarity-filter": "Ch. 7 filters on a similarity path (scale, rotation, x, y): no shear, warp",
+    "translation-mvi": "Eq. 2.2 motion-vector integration with damping, integer shift",
+}
+FILTERS: List[str] = ["butterworth", "gaussian", "kalman", "fft", "moving_average", "ewma"]
+#: the system the CLI uses when no --method is given (chosen by measurement: docs/benchmarks.md)
+DEFAULT_METHOD = "similarity-filter"
+DEFAULT_FILTER = "gaussian"
+DEFAULT_LEVEL = 30.0
+
+
+def default_level(method: str, filter_name: str) -> float:
+    """Tables 7.2 / 7.3 where the thesis selects a level, else a documented middle of Table 7.1."""
+    if method == DEFAULT_METHOD and filter_name == DEFAULT_FILTER:
+        return DEFAULT_LEVEL
+    table = TABLE_7_3_TRANSLATION if method.startswith("translation") else TABLE_7_2_HOMOGRAPHY
+    if filter_name in table:
+        return float(table[filter_name])
+    fallback = {"gaussian": 10.0, "fft": 50.0, "moving_average": 20.0, "ewma": 20.0}
+    return fallback[filter_name]
+
+
+def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = None,
+                     level: Optional[float] = None, fps: float = 30.0,
+                     estimator: Optional[MotionEstimator] = None, crop_ratio: float = 0.1,
+                     window: int = 20, damping: float = 0.9) -> StabilizerModule:
+    """Build a named stabiliser.
+
+    Args:
+        method: one of :data:`METHODS`.
+        filter_name: path filter of the ``*-filter`` methods (default Butterworth, as Tables 7.2 / 7.3,
+            except for the default method).
+        level: the filter's thesis level (cut-off in centi-hertz, sigma in frames, Kalman R/Q ratio...).
+        fps: the video's frame rate (the frequency cut-offs depend on it).
+        estimator: motion estimator; default the shipped pretrained one.
+        crop_ratio: border crop (thesis 0.1).
+        window: n of the Ch. 5 / 6 systems (thesis 20).
+        damping: k of the MVI system.
+
+    Raises:
+        ValueError: unknown method or filter, or a filter given to a method without one.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if estimator is None:
+        estimator = MotionEstimator.pretrained()
+    if method.endswith("-filter"):
+        name = filter_name or (DEFAULT_FILTER if method == DEFAULT_METHOD else "butterworth")
+        if name not in FILTERS:
+            raise ValueError(f"unknown filter {name!r}; choose one of {', '.join(FILTERS)}")
+        lvl = float(level) if level is not None else default_level(method, name)
+        smoother = build_smoother(name, lvl, fps)
+        model = method.split("-")[0]
+        synthesis = "translate" if model == "translation" else "warp"
+        return StabilizerModule(estimator, PathSmoothingPlanner(smoother, model), synthesis, crop_ratio)
+    if filter_name is not None or level is not None:
+        raise ValueError(f"method {method!r} takes no --filter/--level (use a *-filter method)")
+    if method.startswith("homography-ma"):
+        planner = LagAveragePlanner(window, "mean", method.endswith("dual"), "homography")
+        return StabilizerModule(estimator, planner, "warp", crop_ratio, clamp_scale=True)
+    if method.startswith("translation-ewma"):
+        planner = LagAveragePlanner(window, "ewma", method.endswith("dual"), "translation")
+        return StabilizerModule(estimator, planner, "translate", crop_ratio)
+    return StabilizerModule(estimator, MotionIntegrationPlanner(damping, "translation"), "translate", crop_ratio)
