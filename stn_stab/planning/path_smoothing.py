@@ -8,18 +8,38 @@ from torch import Tensor, nn
 from stn_stab.planning.camera_path import PATH_MODELS, accumulate_path, homographies_from_path, path_from_homographies
 
 
-def plan_path_smoothing(prev_homo_cur: Tensor, smoother: nn.Module, model: str, height: int,
-                        width: int) -> Tensor:
-    """Corrections ``stable_homo_cur`` ``(T, 3, 3)`` from frame-to-frame motion ``(T - 1, 3, 3)``."""
-    first_homo_cur = accumulate_path(prev_homo_cur)                            # X_act
-    path = path_from_homographies(first_homo_cur, model, height, width)
-    smooth_path = smoother(path.unsqueeze(0)).squeeze(0)                       # X_lpf
+def corrections_from_paths(path: Tensor, smooth_path: Tensor, model: str, height: int, width: int) -> Tensor:
+    """Corrections ``stable_homo_cur`` ``(T, 3, 3)`` that move each frame from ``path`` onto ``smooth_path``.
+
+    Args:
+        path: ``(T, P)`` the actual camera trajectory ``X_act`` (:func:`path_from_homographies`).
+        smooth_path: ``(T, P)`` the low-passed trajectory ``X_lpf``.
+        model: the trajectories' parameterisation.
+        height: frame height in pixels.
+        width: frame width in pixels.
+
+    Returns:
+        Pixel homographies mapping frame ``t`` to output frame ``t``, ``h33 = 1``. Both paths go through
+        the same model, so equal paths give the identity and the translation model gives pure translations
+        by ``path - smooth_path`` (what the whole-pixel synthesis needs).
+    """
+    first_homo_cur = homographies_from_path(path, model, height, width)
     first_homo_stable = homographies_from_path(smooth_path, model, height, width)
-    if model != "translation":
-        first_homo_cur = homographies_from_path(path, model, height, width)   # the projected actual path
     # the virtual stable camera at t sees frame t through X_lpf^-1 X_act (Eq. 2.1's V_cor as a warp)
     stable_homo_cur = torch.linalg.solve(first_homo_stable, first_homo_cur)
     return stable_homo_cur / stable_homo_cur[:, 2:3, 2:3]
+
+
+def plan_path_smoothing(prev_homo_cur: Tensor, smoother: nn.Module, model: str, height: int,
+                        width: int) -> Tensor:
+    """Corrections ``stable_homo_cur`` ``(T, 3, 3)`` from frame-to-frame motion ``(T - 1, 3, 3)``.
+
+    Eager-mode convenience (TorchScript can't take a module argument): :class:`PathSmoothingPlanner`
+    runs the same steps.
+    """
+    path = path_from_homographies(accumulate_path(prev_homo_cur), model, height, width)    # X_act
+    smooth_path = smoother(path.unsqueeze(0)).squeeze(0)                                     # X_lpf
+    return corrections_from_paths(path, smooth_path, model, height, width)
 
 
 class PathSmoothingPlanner(nn.Module):
@@ -54,4 +74,6 @@ class PathSmoothingPlanner(nn.Module):
             height: frame height in pixels.
             width: frame width in pixels.
         """
-        return plan_path_smoothing(past_homo_cur[1:, 0], self.smoother, self.model, height, width)
+        path = path_from_homographies(accumulate_path(past_homo_cur[1:, 0]), self.model, height, width)
+        smooth_path = self.smoother(path.unsqueeze(0)).squeeze(0)
+        return corrections_from_paths(path, smooth_path, self.model, height, width)

@@ -1,0 +1,69 @@
+"""The shipped weights load with no network access and keep their accuracy on held-out photos."""
+
+import numpy as np
+import pytest
+import torch
+
+from lightning_modules.alignment import corner_error_px
+from stn_stab.data.random_warp_pairs import JitterRange, RandomWarpPairs
+from stn_stab.motion.checkpoint import DEFAULT_WEIGHTS, checkpoint_metrics, load_localization
+from stn_stab.motion.estimator import MotionEstimator
+from stn_stab.motion.localization import prepare_frames
+from stn_stab.motion.refine import lucas_kanade_refine
+from stn_stab.motion.transformer import estimate_prepared
+
+skimage_data = pytest.importorskip("skimage.data")
+
+
+def _photos():
+    out = []
+    for name in ("astronaut", "coffee", "rocket", "chelsea"):
+        image = np.asarray(getattr(skimage_data, name)(), dtype=np.float32) / 255.0
+        out.append(torch.from_numpy(np.ascontiguousarray(image[..., :3])).permute(2, 0, 1))
+    return out
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    ds = RandomWarpPairs(_photos(), length=48, jitter=JitterRange(), seed=2024)
+    items = ds.__getitems__(list(range(48)))
+    return tuple(torch.stack([it[k] for it in items]) for k in range(3))
+
+
+class TestShippedWeights:
+    def test_file_is_small_and_loads(self):
+        import os
+
+        assert os.path.getsize(DEFAULT_WEIGHTS) < 8 * 1024 * 1024
+        net = load_localization()
+        assert not net.training
+        assert "global_step" in checkpoint_metrics()
+
+    def test_pretrained_estimator(self):
+        est = MotionEstimator.pretrained()
+        frames = torch.rand(3, 3, 90, 120)
+        assert est(frames).shape == (2, 3, 3)
+
+    def test_corner_error_regression(self, pairs):
+        ref, cur, true = pairs
+        net = load_localization()
+        with torch.no_grad():
+            rp, cp = prepare_frames(ref), prepare_frames(cur)
+            identity = corner_error_px(torch.eye(3).expand_as(true), true).mean()
+            stn = estimate_prepared(net, rp, cp, 0)
+            refined = lucas_kanade_refine(rp, cp, stn)
+        stn_err = corner_error_px(stn, true).mean()
+        refined_err = corner_error_px(refined, true).mean()
+        # thresholds sit above the measured values of the shipped model (docs/benchmarks.md) so that a
+        # regression (e.g. wrong direction, broken preprocessing, untrained weights) fails
+        assert identity > 4.0
+        assert stn_err < 2.5, f"STN corner error {stn_err:.2f} px"
+        assert refined_err < 1.0, f"STN + LK corner error {refined_err:.2f} px"
+
+    def test_wrong_file(self, tmp_path):
+        bad = tmp_path / "bad.pt"
+        torch.save({"hello": 1}, bad)
+        with pytest.raises(ValueError):
+            load_localization(str(bad))
+        with pytest.raises(FileNotFoundError):
+            load_localization(str(tmp_path / "missing.pt"))
