@@ -134,7 +134,8 @@ class ProceduralSource:
         gen = torch.Generator().manual_seed(self.seed)
         pool = torch.empty(self.num_images, 3, self.height, self.width, dtype=torch.uint8)
         for i in range(self.num_images):
-            pool[i] = (random_image(self.height, self.width, gen, augment_prob=0.0) * 255).round().clamp(0, 255).to(torch.uint8)
+            image = random_image(self.height, self.width, gen, augment_prob=0.0)
+            pool[i] = (image * 255).round().clamp(0, 255).to(torch.uint8)
         return pool
 
     def __getitem__(self, index: int) -> Tensor:

@@ -14,7 +14,6 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 
-
 def _pix_from_norm(height: int, width: int, like: Tensor) -> Tensor:
     m = torch.zeros(3, 3, dtype=like.dtype, device=like.device)
     m[0, 0] = (width - 1) / 2.0

@@ -5,7 +5,12 @@ from typing import List
 import torch
 from torch import Tensor, nn
 
-from stn_stab.planning.camera_path import PATH_MODELS, accumulate_path, homographies_from_path, path_from_homographies
+from stn_stab.planning.camera_path import (
+    PATH_MODELS,
+    accumulate_path,
+    homographies_from_path,
+    path_from_homographies,
+)
 
 
 class MotionIntegrationPlanner(nn.Module):

@@ -1,6 +1,12 @@
-import contextlib, io, time, traceback
+import contextlib
+import io
+import time
+import traceback
+
 import pytest
+
 from stn_stab.__main__ import main
+
 NAMES = ["plain_mp4","full_mp4","odd_mkv","gray_mkv","tenbit_clip","alpha_mov","small_mp4","one_frame_mp4","zero_frame_mp4","audio_only_m4a","garbage_mp4","truncated_mp4"]
 @pytest.mark.parametrize("name", NAMES)
 def test_probe(name, request, tmp_path):
