@@ -31,12 +31,12 @@ def export_scripted(path: str, method: str = DEFAULT_METHOD, filter_name: Option
                     level: Optional[float] = None, fps: float = 30.0, crop_ratio: float = 0.1,
                     refine_iterations: int = 1, weights: Optional[str] = None) -> torch.jit.ScriptModule:
     """Script the named stabiliser and save it to ``path`` (atomically). Returns the scripted module."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):  # before the weights are loaded and the graph compiled
+        raise FileNotFoundError(f"output folder does not exist: {folder}")
     estimator = MotionEstimator.pretrained(refine_iterations=refine_iterations, weights=weights)
     module = build_stabilizer(method, filter_name, level, fps=fps, estimator=estimator, crop_ratio=crop_ratio)
     scripted = torch.jit.script(module.eval())
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise FileNotFoundError(f"output folder does not exist: {folder}")
     tmp = path + ".tmp"
     scripted.save(tmp)
     os.replace(tmp, path)

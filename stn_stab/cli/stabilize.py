@@ -2,22 +2,29 @@
 
 Two streaming passes over the file (motion, then rendering) with the small camera path planned in
 between, so memory does not grow with the video's length. Audio, frame count, timestamps (variable frame
-rate too) and rotation metadata are kept. The output is written to a temporary file and renamed at the
-end: a failure never leaves a partial file, and the input is only ever opened for reading.
+rate too) and rotation metadata are kept. Every output (the video, ``--transforms``, ``--plot``) is written
+to a temporary file and renamed only when the whole run succeeded: a failure never leaves a partial file nor
+touches an existing one, and the input is only ever opened for reading.
+
+Exit codes: 0 success, 2 bad input or arguments (one ``stn-stab: error: ...`` line on stderr), 1 an
+unexpected internal error (one line too; ``--debug`` shows the traceback), 130 interrupted.
 """
 
 import argparse
 import csv
 import json
+import math
 import os
 import sys
 import warnings
-from typing import List, Optional
+from fractions import Fraction
+from typing import Iterator, List, Optional, Tuple
 
 import torch
+from torch import Tensor
 from tqdm import tqdm
 
-from stn_stab.io import VideoError, VideoReader, VideoWriter, check_output_path, probe_video
+from stn_stab.io import AtomicOutputFile, VideoError, VideoReader, VideoWriter, check_output_path, probe_video
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
 from stn_stab.stabilizer import StabilizerModule, describe
@@ -25,6 +32,10 @@ from stn_stab.streaming import estimate_stream, render_stream
 from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer
 
 MIN_SIZE = 32  # smaller frames carry too little detail for the 160x120 network
+FALLBACK_FPS = 30.0  # for files that state no usable frame rate (the timestamps are kept anyway)
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+TRANSFORMS_EXTENSIONS = (".json", ".csv")
+PLOT_EXTENSIONS = (".png",)
 
 
 class StabilizeError(Exception):
@@ -33,7 +44,8 @@ class StabilizeError(Exception):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", help="input video file (never modified)")
-    parser.add_argument("-o", "--output", required=True, help="output video (.mp4, .mov, .mkv, .m4v)")
+    parser.add_argument("-o", "--output", required=True,
+                        help="output video (.mp4, .mov, .mkv, .m4v); an existing file is replaced on success")
     parser.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS),
                         help=f"stabilisation system (default {DEFAULT_METHOD})")
     parser.add_argument("--filter", dest="filter_name", default=None, choices=FILTERS,
@@ -42,14 +54,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="filter level as in the thesis's Table 7.1 (cut-off in 1/100 Hz, sigma in frames, "
                              "Kalman R/Q ratio)")
     parser.add_argument("--crop", type=float, default=0.1, help="border crop ratio, both sides together (0.1)")
-    parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1, ...")
-    parser.add_argument("--batch-size", type=int, default=32, help="frames decoded per batch")
+    parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1, ... (cpu)")
+    parser.add_argument("--batch-size", type=int, default=32, help="frames decoded per batch (32)")
     parser.add_argument("--refine", type=int, default=1, help="iterative refinement steps of the STN (1)")
     parser.add_argument("--weights", default=None, help="localisation weights (default: the shipped ones)")
-    parser.add_argument("--crf", type=int, default=18, help="H.264 quality (lower is better, 18)")
+    parser.add_argument("--crf", type=int, default=18, help="H.264 quality, 0-51, lower is better (18)")
     parser.add_argument("--transforms", default=None, help="write per-frame transforms to this .json or .csv")
     parser.add_argument("--plot", default=None, help="write a camera-path plot (raw vs smoothed) to this .png")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars, no summary line")
+    parser.add_argument("--debug", action="store_true", help="show the Python traceback of internal errors")
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return text if text else type(err).__name__
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -57,55 +75,59 @@ def _check_args(args: argparse.Namespace) -> None:
         raise StabilizeError(f"--batch-size must be >= 1, got {args.batch_size}")
     if args.refine < 0:
         raise StabilizeError(f"--refine must be >= 0, got {args.refine}")
-    if not 0.0 <= args.crop < 0.9:
+    if not 0.0 <= args.crop < 0.9:  # also rejects NaN
         raise StabilizeError(f"--crop must be in [0, 0.9), got {args.crop}")
-    for path, exts in ((args.transforms, (".json", ".csv")), (args.plot, (".png",))):
+    if args.level is not None and not (math.isfinite(args.level) and args.level > 0):
+        raise StabilizeError(f"--level must be a positive number, got {args.level}")
+    if not 0 <= args.crf <= 51:
+        raise StabilizeError(f"--crf must be in [0, 51], got {args.crf}")
+    for flag, path, exts in (("--transforms", args.transforms, TRANSFORMS_EXTENSIONS),
+                             ("--plot", args.plot, PLOT_EXTENSIONS)):
         if path is not None and os.path.splitext(path)[1].lower() not in exts:
-            raise StabilizeError(f"{path}: expected one of {', '.join(exts)}")
+            raise StabilizeError(f"{flag} {path}: expected one of {', '.join(exts)}")
+
+
+def _same_file(a: str, b: str) -> bool:
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:  # hard links
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _check_side_output(flag: str, path: Optional[str], args: argparse.Namespace) -> None:
+    """A ``--transforms`` / ``--plot`` file must be writable and must not be the input or the output."""
+    if path is None:
+        return
+    for other, name in ((args.input, "the input"), (args.output, "the output video")):
+        if _same_file(path, other):
+            raise StabilizeError(f"{flag} {path}: is {name}; choose another name")
+    if os.path.isdir(path):
+        raise StabilizeError(f"{flag} {path}: is a folder, not a file")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise StabilizeError(f"{flag} {path}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise StabilizeError(f"{flag} {path}: folder {folder} is not writable")
 
 
 def _device(name: str) -> torch.device:
     try:
         device = torch.device(name)
-    except RuntimeError as err:
-        raise StabilizeError(f"--device {name}: {err}") from None
+    except (RuntimeError, ValueError) as err:
+        raise StabilizeError(f"--device {name}: {_one_line(err)}") from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise StabilizeError(f"--device {name}: CUDA is not available on this machine")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise StabilizeError(f"--device {name}: only {torch.cuda.device_count()} CUDA device(s)")
+    if device.type not in ("cpu", "cuda"):
+        raise StabilizeError(f"--device {name}: use cpu or cuda[:N]")
     return device
 
 
-def write_transforms(path: str, corrections: torch.Tensor, raw_path: torch.Tensor, smooth_path: torch.Tensor,
-                     pts: List[int]) -> None:
-    """Per-frame corrections (3x3, frame -> output) and the raw / smoothed x, y, angle path."""
-    rows = []
-    for t in range(corrections.shape[0]):
-        rows.append({
-            "frame": t, "pts": pts[t] if t < len(pts) else None,
-            "correction": [round(float(v), 8) for v in corrections[t].reshape(-1)],
-            "raw_x": float(raw_path[t, 2]), "raw_y": float(raw_path[t, 3]), "raw_angle": float(raw_path[t, 1]),
-            "smooth_x": float(smooth_path[t, 2]), "smooth_y": float(smooth_path[t, 3]),
-            "smooth_angle": float(smooth_path[t, 1]),
-        })
-    tmp = path + ".tmp"
-    if path.lower().endswith(".json"):
-        with open(tmp, "w") as fh:
-            json.dump({"convention": "correction maps input-frame pixels to output-frame pixels (before crop); "
-                                     "path: x, y in px, angle in rad, frame t relative to frame 0",
-                       "frames": rows}, fh, indent=1)
-    else:
-        with open(tmp, "w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(["frame", "pts"] + [f"h{i}{j}" for i in range(1, 4) for j in range(1, 4)]
-                            + ["raw_x", "raw_y", "raw_angle", "smooth_x", "smooth_y", "smooth_angle"])
-            for r in rows:
-                writer.writerow([r["frame"], r["pts"]] + r["correction"]
-                                + [r[k] for k in ("raw_x", "raw_y", "raw_angle", "smooth_x", "smooth_y",
-                                                  "smooth_angle")])
-    os.replace(tmp, path)
-
-
-def write_plot(path: str, raw_path: torch.Tensor, smooth_path: torch.Tensor, fps: float) -> None:
-    """Camera path plot: raw vs smoothed x, y and rotation."""
+def _pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (fails early, before any work, when missing)."""
     try:
         import matplotlib
 
@@ -113,110 +135,275 @@ def write_plot(path: str, raw_path: torch.Tensor, smooth_path: torch.Tensor, fps
         import matplotlib.pyplot as plt
     except ImportError:
         raise StabilizeError("--plot needs matplotlib: pip install 'stn_stab[plot]'") from None
-    time_s = torch.arange(raw_path.shape[0]) / fps
+    return plt
+
+
+def _load_estimator(args: argparse.Namespace) -> MotionEstimator:
+    where = args.weights if args.weights is not None else "the shipped weights"
+    try:
+        return MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights)
+    except (FileNotFoundError, ValueError) as err:  # no file, or another format
+        raise StabilizeError(f"--weights: {_one_line(err)}") from None
+    except Exception as err:  # torch.load's unpickling errors, a different architecture...
+        raise StabilizeError(f"cannot load {where}: not a stn_stab localisation checkpoint "
+                             f"({type(err).__name__})") from None
+
+
+def _usable_fps(fps: float) -> float:
+    if math.isfinite(fps) and 0.0 < fps <= 1000.0:
+        return fps
+    warnings.warn(f"the input states no usable frame rate ({fps:g}); assuming {FALLBACK_FPS:g} fps for the "
+                  "filters (the timestamps are kept)", RuntimeWarning, stacklevel=2)
+    return FALLBACK_FPS
+
+
+def strictly_increasing(pts: List[int]) -> Tuple[List[int], int]:
+    """Timestamps made strictly increasing (a repeated or backward stamp becomes previous + 1).
+
+    Returns:
+        The fixed timestamps and how many were changed (the encoder rejects non-increasing ones).
+    """
+    fixed: List[int] = []
+    changed = 0
+    for stamp in pts:
+        if fixed and stamp <= fixed[-1]:
+            stamp = fixed[-1] + 1
+            changed += 1
+        fixed.append(int(stamp))
+    return fixed, changed
+
+
+def _identity_where_non_finite(homographies: Tensor) -> Tuple[Tensor, int]:
+    """Replace non-finite 3x3 matrices ``(T, 3, 3)`` by the identity; returns them and how many."""
+    bad = ~torch.isfinite(homographies).flatten(1).all(dim=1)
+    eye = torch.eye(3, dtype=homographies.dtype, device=homographies.device).expand_as(homographies)
+    return torch.where(bad[:, None, None], eye, homographies), int(bad.sum())
+
+
+def camera_paths(past_homo_cur: Tensor, corrections: Tensor, height: int, width: int) -> Tuple[Tensor, Tensor]:
+    """Raw and smoothed camera paths ``(T, 4)``: ``(log scale, angle (rad), x (px), y (px))`` of frame 0 -> t.
+
+    Args:
+        past_homo_cur: ``(T, L, 3, 3)`` lagged motion whose first lag is 1 (true of every planner).
+        corrections: ``(T, 3, 3)`` ``stable_homo_cur``.
+        height: frame height in pixels.
+        width: frame width in pixels.
+    """
+    first_homo_cur = accumulate_path(past_homo_cur[1:, 0].double().cpu())
+    first_homo_stable = first_homo_cur @ torch.linalg.inv(corrections.double().cpu())
+    raw = path_from_homographies(first_homo_cur, "similarity", height, width)
+    smooth = path_from_homographies(first_homo_stable, "similarity", height, width)
+    return raw, smooth
+
+
+def write_transforms(path: str, corrections: Tensor, raw_path: Tensor, smooth_path: Tensor, pts: List[int],
+                     time_base: Fraction) -> None:
+    """Write the per-frame corrections and camera paths to ``path`` (``.json`` or ``.csv``), one entry per frame.
+
+    Args:
+        path: the file to write (its extension picks the format).
+        corrections: ``(T, 3, 3)`` pixel homographies mapping input frame ``t`` to output frame ``t``, before
+            the border crop.
+        raw_path: ``(T, 4)`` the camera path of the input (:func:`camera_paths`).
+        smooth_path: ``(T, 4)`` the smoothed camera path of the output.
+        pts: the ``T`` timestamps, in ``time_base`` units.
+        time_base: unit of ``pts`` in seconds.
+    """
+    def number(value: Tensor) -> Optional[float]:  # JSON has no NaN: a (never expected) one becomes null
+        value = float(value)
+        return round(value, 9) if math.isfinite(value) else None
+
+    rows = []
+    for t in range(corrections.shape[0]):
+        rows.append({
+            "frame": t, "pts": int(pts[t]), "time_s": round(float(pts[t] * time_base), 6),
+            "correction": [number(v) for v in corrections[t].reshape(-1)],
+            "raw_x": number(raw_path[t, 2]), "raw_y": number(raw_path[t, 3]), "raw_angle": number(raw_path[t, 1]),
+            "smooth_x": number(smooth_path[t, 2]), "smooth_y": number(smooth_path[t, 3]),
+            "smooth_angle": number(smooth_path[t, 1]),
+        })
+    path_keys = ("raw_x", "raw_y", "raw_angle", "smooth_x", "smooth_y", "smooth_angle")
+    if path.lower().endswith(".json"):
+        with open(path, "w") as fh:
+            json.dump({"convention": "correction: row-major 3x3 homography mapping input-frame pixels to "
+                                     "output-frame pixels (before the border crop); path: x, y in px, angle in "
+                                     "rad, of frame t relative to frame 0",
+                       "time_base": str(time_base), "num_frames": len(rows), "frames": rows},
+                      fh, indent=1, allow_nan=False)
+        return
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["frame", "pts", "time_s"] + [f"h{i}{j}" for i in range(1, 4) for j in range(1, 4)]
+                        + list(path_keys))
+        for r in rows:
+            writer.writerow([r["frame"], r["pts"], r["time_s"]] + r["correction"] + [r[k] for k in path_keys])
+
+
+def write_plot(path: str, raw_path: Tensor, smooth_path: Tensor, time_s: List[float]) -> None:
+    """Camera path plot (PNG): raw vs smoothed x, y and rotation against time."""
+    plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
-    for ax, col, label in zip(axes, (2, 3, 1), ("x (px)", "y (px)", "rotation (deg)"), strict=True):
-        scale = 57.29577951308232 if col == 1 else 1.0
-        ax.plot(time_s, raw_path[:, col] * scale, label="raw", lw=1)
-        ax.plot(time_s, smooth_path[:, col] * scale, label="smoothed", lw=1.5)
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    axes[0].legend()
-    axes[-1].set_xlabel("time (s)")
-    fig.tight_layout()
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        for ax, col, label in zip(axes, (2, 3, 1), ("x (px)", "y (px)", "rotation (deg)"), strict=True):
+            scale = 180.0 / math.pi if col == 1 else 1.0
+            ax.plot(time_s, (raw_path[:, col] * scale).tolist(), label="raw", lw=1)
+            ax.plot(time_s, (smooth_path[:, col] * scale).tolist(), label="smoothed", lw=1.5)
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        axes[0].legend()
+        axes[0].set_title("camera path")
+        axes[-1].set_xlabel("time (s)")
+        fig.tight_layout()
+        fig.savefig(path, dpi=100, format="png")
+    finally:
+        plt.close(fig)
+
+
+def _frames_of(reader: VideoReader, pts: Optional[List[int]] = None) -> Iterator[Tensor]:
+    for batch in reader:
+        if pts is not None:
+            pts.extend(batch.pts)
+        yield batch.frames
+
+
+def _progress(total: int, desc: str, show: bool) -> tqdm:
+    # leave=False: a finished or failed pass clears its bar, so an error stays the only line shown
+    return tqdm(total=total, desc=desc, unit="frame", disable=not show, leave=False, file=sys.stderr,
+                dynamic_ncols=True)
 
 
 def stabilize_file(args: argparse.Namespace) -> dict:
-    """Stabilise ``args.input`` into ``args.output``; returns a summary dict. Raises StabilizeError/VideoError."""
+    """Stabilise ``args.input`` into ``args.output`` (the namespace of :func:`add_arguments`).
+
+    Returns:
+        A summary dict (frames, sizes, system, audio, replaced estimates).
+
+    Raises:
+        StabilizeError, VideoError, OSError: bad arguments or input, an unusable output path; nothing has
+            been written then. Non-finite motion is not an error: it becomes no motion, with a warning.
+    """
     _check_args(args)
+    device = _device(args.device)
     info = probe_video(args.input, min_frames=2)
     if info.width < MIN_SIZE or info.height < MIN_SIZE:
         raise StabilizeError(f"{args.input}: frames too small ({info.width}x{info.height}); "
                              f"need at least {MIN_SIZE}x{MIN_SIZE}")
     check_output_path(args.input, args.output)
-    device = _device(args.device)
-    estimator = MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights)
+    _check_side_output("--transforms", args.transforms, args)
+    _check_side_output("--plot", args.plot, args)
+    if args.plot:
+        _pyplot()
+    fps = _usable_fps(info.fps)
+    estimator = _load_estimator(args)
     try:
-        module: StabilizerModule = build_stabilizer(args.method, args.filter_name, args.level, fps=info.fps,
+        module: StabilizerModule = build_stabilizer(args.method, args.filter_name, args.level, fps=fps,
                                                     estimator=estimator, crop_ratio=args.crop)
+        out_h, out_w = module.output_size(info.height, info.width)
     except ValueError as err:
-        raise StabilizeError(str(err)) from None
+        raise StabilizeError(_one_line(err)) from None
     module = module.to(device).eval()
-    total = info.num_frames
     show = not args.quiet
-
-    def frames_of(reader: VideoReader, pts: Optional[List[int]] = None):
-        for batch in reader:
-            if pts is not None:
-                pts.extend(batch.pts)
-            yield batch.frames
 
     # pass 1: motion
     pts: List[int] = []
-    with tqdm(total=total, desc="1/2 motion", unit="frame", disable=not show) as bar:
+    with _progress(info.num_frames, "1/2 motion", show) as bar:
         reader = VideoReader(args.input, device=device, batch_size=args.batch_size)
-        motion = estimate_stream(frames_of(reader, pts), estimator, module.lags(), on_batch=bar.update)
+        motion = estimate_stream(_frames_of(reader, pts), estimator, module.lags(), on_batch=bar.update)
     num_frames = motion.past_homo_cur.shape[0]
     if num_frames < 2:
         raise StabilizeError(f"{args.input}: only {num_frames} decodable frame(s); need at least 2")
+    pts, num_retimed = strictly_increasing(pts)
+    if num_retimed:
+        warnings.warn(f"{num_retimed} repeated or decreasing timestamp(s) moved forward by one tick",
+                      RuntimeWarning, stacklevel=1)
     if motion.num_replaced:
-        warnings.warn(f"{motion.num_replaced} motion estimate(s) were non-finite or degenerate and were "
-                      "replaced by no motion", RuntimeWarning, stacklevel=1)
+        num_pairs = int(motion.valid.sum())
+        warnings.warn(f"{motion.num_replaced} of {num_pairs} motion estimate(s) were non-finite or degenerate; "
+                      "used no motion (identity) for those frame pairs", RuntimeWarning, stacklevel=1)
+
     # plan: the whole path is small (T x L x 3 x 3)
     with torch.no_grad():
         corrections = module.plan(motion.past_homo_cur, motion.valid, info.height, info.width)
-    out_h, out_w = module.output_size(info.height, info.width)
-    # pass 2: render and encode
-    with tqdm(total=num_frames, desc="2/2 render", unit="frame", disable=not show) as bar:
-        reader = VideoReader(args.input, device=device, batch_size=args.batch_size)
-        with VideoWriter(args.output, fps=info.fps_fraction, width=out_w, height=out_h, crf=args.crf,
-                         time_base=info.time_base, rotation=info.rotation or None,
-                         audio_from=args.input if info.has_audio else None) as writer:
-            start = 0
-            for rendered in render_stream(frames_of(reader), module, corrections):
-                writer.write(rendered.clamp(0, 1).cpu(), pts=pts[start:start + rendered.shape[0]])
-                start += rendered.shape[0]
-                bar.update(rendered.shape[0])
-    if args.transforms or args.plot:
-        # every planner's first lag is 1, so the raw path is the accumulated lag-1 motion
-        first_homo_cur = accumulate_path(motion.past_homo_cur[1:, 0].double().cpu())
-        first_homo_stable = first_homo_cur @ torch.linalg.inv(corrections.double().cpu())
-        raw = path_from_homographies(first_homo_cur, "similarity", info.height, info.width)
-        stable_path = path_from_homographies(first_homo_stable, "similarity", info.height, info.width)
-        if args.transforms:
-            write_transforms(args.transforms, corrections.cpu(), raw, stable_path, pts)
-        if args.plot:
-            write_plot(args.plot, raw, stable_path, info.fps)
+    corrections, num_bad = _identity_where_non_finite(corrections)
+    if num_bad:
+        warnings.warn(f"{num_bad} planned correction(s) were non-finite; those frames are left uncorrected",
+                      RuntimeWarning, stacklevel=1)
+
+    # side outputs go to temporary files now, and are renamed together with the video at the end
+    side_files: List[AtomicOutputFile] = []
+    try:
+        if args.transforms or args.plot:
+            raw, smooth = camera_paths(motion.past_homo_cur, corrections, info.height, info.width)
+            if args.transforms:
+                side_files.append(AtomicOutputFile(args.transforms))
+                write_transforms(side_files[-1].temp_path, corrections.cpu(), raw, smooth, pts, info.time_base)
+            if args.plot:
+                side_files.append(AtomicOutputFile(args.plot))
+                write_plot(side_files[-1].temp_path, raw, smooth, [float(p * info.time_base) for p in pts])
+
+        # pass 2: render and encode
+        with _progress(num_frames, "2/2 render", show) as bar:
+            reader = VideoReader(args.input, device=device, batch_size=args.batch_size)
+            with VideoWriter(args.output, fps=info.fps_fraction if fps == info.fps else fps, width=out_w,
+                             height=out_h, crf=args.crf, time_base=info.time_base, rotation=info.rotation or None,
+                             audio_from=args.input if info.has_audio else None) as writer:
+                start = 0
+                for rendered in render_stream(_frames_of(reader), module, corrections):
+                    writer.write(rendered.clamp(0, 1).cpu(), pts=pts[start:start + rendered.shape[0]])
+                    start += rendered.shape[0]
+                    bar.update(rendered.shape[0])
+        for side in side_files:
+            side.commit()
+    finally:
+        for side in side_files:
+            side.discard()  # a no-op once committed
     return {"frames": num_frames, "size_in": (info.width, info.height), "size_out": (out_w, out_h),
-            "system": describe(module), "audio": info.has_audio, "replaced": motion.num_replaced}
+            "system": describe(module), "audio": writer.has_audio, "replaced": motion.num_replaced}
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run with parsed arguments; every error and warning is one ``stn-stab: ...`` line on stderr.
+
+    Returns:
+        The exit code: 0, 2 (bad input or arguments), 1 (internal error) or 130 (interrupted).
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)  # every run reports its own, even in one process
+        try:
+            summary = stabilize_file(args)
+            code = EXIT_OK
+        except (VideoError, StabilizeError, OSError, ValueError) as err:
+            summary, code = None, EXIT_BAD_INPUT
+            message = f"stn-stab: error: {_one_line(err)}"
+        except KeyboardInterrupt:
+            summary, code = None, EXIT_INTERRUPTED
+            message = "stn-stab: interrupted; no output written"
+        except Exception as err:
+            if args.debug:
+                raise
+            summary, code = None, EXIT_INTERNAL
+            message = (f"stn-stab: internal error: {type(err).__name__}: {_one_line(err)} "
+                       "(rerun with --debug for the traceback)")
+    if summary is None:  # the error says what matters: one line, without the warnings that led to it
+        print(message, file=sys.stderr)
+        return code
+    seen = set()
+    for warning in caught:
+        text = _one_line(warning.message)
+        if text not in seen:
+            seen.add(text)
+            print(f"stn-stab: warning: {text}", file=sys.stderr)
+    if not args.quiet:
+        print(f"{args.output}: {summary['frames']} frames, {summary['size_in'][0]}x{summary['size_in'][1]} -> "
+              f"{summary['size_out'][0]}x{summary['size_out'][1]}, {summary['system']}"
+              f"{', audio kept' if summary['audio'] else ''}")
+    return code
 
 
 def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="stn-stab stabilize", description=__doc__.splitlines()[0])
     add_arguments(parser)
-    args = parser.parse_args(argv)
-    return run(args)
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run with parsed arguments; prints one line per error, returns the exit code."""
-    try:
-        summary = stabilize_file(args)
-    except (VideoError, StabilizeError, FileNotFoundError, ValueError) as err:
-        print(f"stn-stab: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("stn-stab: interrupted; no output written", file=sys.stderr)
-        return 130
-    if not args.quiet:
-        print(f"{args.output}: {summary['frames']} frames, {summary['size_in'][0]}x{summary['size_in'][1]} -> "
-              f"{summary['size_out'][0]}x{summary['size_out'][1]}, {summary['system']}"
-              f"{', audio kept' if summary['audio'] else ''}")
-    return 0
+    return run(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

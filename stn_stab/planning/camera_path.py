@@ -32,21 +32,23 @@ def accumulate_path(prev_homo_cur: Tensor) -> Tensor:
     return torch.stack(out, dim=0)
 
 
+def _axis_affine(sx: float, tx: float, sy: float, ty: float, like: Tensor) -> Tensor:
+    """``[[sx, 0, tx], [0, sy, ty], [0, 0, 1]]`` in the dtype and on the device of ``like``."""
+    # fill_ keeps the Python float's double precision: under TorchScript, item assignment and
+    # torch.tensor(list) go through float32, which would cost float64 paths 1e-9 relative error
+    m = torch.eye(3, dtype=like.dtype, device=like.device)
+    m[0, 0].fill_(sx)
+    m[0, 2].fill_(tx)
+    m[1, 1].fill_(sy)
+    m[1, 2].fill_(ty)
+    return m
+
+
 def _centre_matrices(height: int, width: int, like: Tensor) -> List[Tensor]:
-    # normalised coordinates about the centre, unit = half the image diagonal's x or y extent
+    # normalised coordinates about the centre, unit = half the image's width (x) or height (y)
     cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
-    norm_from_pix = torch.zeros(3, 3, dtype=like.dtype, device=like.device)
-    norm_from_pix[0, 0] = 1.0 / cx
-    norm_from_pix[0, 2] = -1.0
-    norm_from_pix[1, 1] = 1.0 / cy
-    norm_from_pix[1, 2] = -1.0
-    norm_from_pix[2, 2] = 1.0
-    pix_from_norm = torch.zeros(3, 3, dtype=like.dtype, device=like.device)
-    pix_from_norm[0, 0] = cx
-    pix_from_norm[0, 2] = cx
-    pix_from_norm[1, 1] = cy
-    pix_from_norm[1, 2] = cy
-    pix_from_norm[2, 2] = 1.0
+    norm_from_pix = _axis_affine(1.0 / cx, -1.0, 1.0 / cy, -1.0, like)
+    pix_from_norm = _axis_affine(cx, cx, cy, cy, like)
     return [norm_from_pix, pix_from_norm]
 
 

@@ -35,15 +35,29 @@ def corrections_from_paths(path: Tensor, smooth_path: Tensor, model: str, height
     return stable_homo_cur / stable_homo_cur[:, 2:3, 2:3]
 
 
+def end_point_trend(path: Tensor) -> Tensor:
+    """The straight line ``(T, P)`` through the first and last samples of ``path`` ``(T, P)``."""
+    num = path.shape[0]
+    if num < 2:
+        return torch.zeros_like(path)
+    ramp = torch.linspace(0.0, 1.0, num, dtype=path.dtype, device=path.device)[:, None]
+    return path[:1] + ramp * (path[-1:] - path[:1])
+
+
 def plan_path_smoothing(prev_homo_cur: Tensor, smoother: nn.Module, model: str, height: int,
-                        width: int) -> Tensor:
+                        width: int, detrend: bool = True) -> Tensor:
     """Corrections ``stable_homo_cur`` ``(T, 3, 3)`` from frame-to-frame motion ``(T - 1, 3, 3)``.
+
+    With ``detrend`` the line through the path's end points is taken out before filtering and put back
+    after, so that filters padding by reflection (Gaussian, moving average) keep a pan a pan up to the
+    clip's ends instead of bending it flat there; the filters are linear, so nothing else changes.
 
     Eager-mode convenience (TorchScript can't take a module argument): :class:`PathSmoothingPlanner`
     runs the same steps.
     """
     path = path_from_homographies(accumulate_path(prev_homo_cur), model, height, width)    # X_act
-    smooth_path = smoother(path.unsqueeze(0)).squeeze(0)                                     # X_lpf
+    trend = end_point_trend(path) if detrend else torch.zeros_like(path)
+    smooth_path = smoother((path - trend).unsqueeze(0)).squeeze(0) + trend                   # X_lpf
     return corrections_from_paths(path, smooth_path, model, height, width)
 
 
@@ -57,17 +71,21 @@ class PathSmoothingPlanner(nn.Module):
     Args:
         smoother: the path filter.
         model: ``"translation"``, ``"similarity"`` or ``"homography"``.
+        detrend: filter the path minus the line through its end points (see :func:`plan_path_smoothing`).
+            Only for offline (non-causal) use: the end point is in the future.
     """
 
     lags: List[int]
     model: str
+    detrend: bool
 
-    def __init__(self, smoother: nn.Module, model: str = "similarity") -> None:
+    def __init__(self, smoother: nn.Module, model: str = "similarity", detrend: bool = True) -> None:
         super().__init__()
         if model not in PATH_MODELS:
             raise ValueError(f"model must be one of {PATH_MODELS}, got {model!r}")
         self.smoother = smoother
         self.model = model
+        self.detrend = detrend
         self.lags = [1]
 
     def forward(self, past_homo_cur: Tensor, valid: Tensor, height: int, width: int) -> Tensor:
@@ -80,5 +98,6 @@ class PathSmoothingPlanner(nn.Module):
             width: frame width in pixels.
         """
         path = path_from_homographies(accumulate_path(past_homo_cur[1:, 0]), self.model, height, width)
-        smooth_path = self.smoother(path.unsqueeze(0)).squeeze(0)
+        trend = end_point_trend(path) if self.detrend else torch.zeros_like(path)
+        smooth_path = self.smoother((path - trend).unsqueeze(0)).squeeze(0) + trend
         return corrections_from_paths(path, smooth_path, self.model, height, width)

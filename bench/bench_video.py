@@ -1,0 +1,473 @@
+"""End-to-end speed and quality of ``python -m stn_stab stabilize`` against ffmpeg's vid.stab and deshake.
+
+Speed: a 1280x720, 30 fps clip made on the fly (``../shared/data/clips/bikes.mp4`` scaled to cover 720p,
+looped, shaken with known jitter; a procedural scene when the clip is absent), one per ``--durations``
+(10 s and 60 s: peak memory must not grow with the length). Each system runs on the same file and is timed
+from process start to the closed output file (vid.stab: both passes); frames per second, the ratio to
+vid.stab and the peak RSS (``/usr/bin/time -v``) are reported.
+
+Quality: the shared clips (bikes 640x272, carphone 176x144) and a static-camera clip (one bikes frame
+repeated) are shaken with known motion (Algorithm 1: ``make_unsteady_video``, default
+``random_shake_path``, seeded, ``crop_ratio=0``) and encoded losslessly; the ground truth goes through the
+same lossless 4:2:0 encode. Every system stabilises the same input: ours (each ``--methods``), vid.stab and
+deshake with defaults, the LearnOpenCV optical-flow recipe, and the oracle that undoes the true shake. All
+outputs are compared in the central region that a 10 % border crop keeps (centre crop to 90 %): SSIM and
+MSE against the ground truth, feature displacement dx / dy (fractions of width / height), stability score,
+cropping ratio and distortion (``stn_stab.metrics.evaluate_video_pair``).
+
+Run (see bench/README.md for durations)::
+
+    PYTHONPATH=. python bench/bench_video.py [--methods M ...] [--clips bikes carphone static]
+        [--durations 10 60] [--skip-speed] [--skip-quality] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
+
+import cv2
+import numpy as np
+import torch
+from _common import (
+    REPO_ROOT,
+    RESULTS_DIR,
+    SHARED_CLIPS,
+    ProcessStats,
+    ffmpeg_exe,
+    machine_info,
+    markdown_table,
+    run_measured,
+    write_report,
+)
+from kornia.geometry.transform import warp_perspective
+from torch import Tensor
+
+from stn_stab.data.jitter import random_shake_path, shake_to_homography
+from stn_stab.data.procedural import render_scene_video
+from stn_stab.data.synthetic_video import make_unsteady_video, undo_shake
+from stn_stab.io import VideoReader, VideoWriter, probe_video
+from stn_stab.metrics import evaluate_video_pair
+from stn_stab.synthesis.crop import crop_size
+from stn_stab.systems import DEFAULT_METHOD, METHODS
+
+CROP_RATIO = 0.1          # our CLI's default border crop; every output is compared inside it
+ENCODE = ["-c:v", "libx264", "-preset", "veryfast", "-crf", "18", "-pix_fmt", "yuv420p", "-an"]
+BATCH = 16
+
+#: quality clips: name -> (shared file, frames to use (None = all), static camera)
+CLIPS: Dict[str, Tuple[str, Optional[int], bool]] = {
+    "bikes": ("bikes.mp4", None, False),
+    "carphone": ("carphone_pristine.mp4", None, False),
+    "static": ("bikes.mp4", 150, True),
+}
+#: procedural stand-ins when a shared clip is absent: (frames, height, width, fps)
+FALLBACK = {"bikes.mp4": (250, 272, 640, 25), "carphone_pristine.mp4": (120, 144, 176, 30)}
+
+
+# ----------------------------------------------------------------------------------------------- clips
+
+def read_video(path: str, max_frames: Optional[int] = None) -> Tensor:
+    """All frames ``(T, 3, H, W)`` float in ``[0, 1]``."""
+    batches = [b.frames for b in VideoReader(path, batch_size=64, max_frames=max_frames)]
+    return torch.cat(batches)
+
+
+def to_uint8(frames: Tensor) -> Tensor:
+    return (frames.clamp(0, 1) * 255.0).round().to(torch.uint8)
+
+
+def source_clip(file: str, max_frames: Optional[int] = None) -> Tuple[Tensor, float, str]:
+    """A shared clip as uint8 frames ``(T, 3, H, W)``, its fps and where it came from (or a procedural
+    stand-in of the same size when ``../shared/data/clips`` lacks it)."""
+    path = os.path.join(SHARED_CLIPS, file)
+    if os.path.isfile(path):
+        return to_uint8(read_video(path, max_frames)), probe_video(path).fps, path
+    frames, height, width, fps = FALLBACK[file]
+    frames = frames if max_frames is None else min(frames, max_frames)
+    video = render_scene_video(frames, height, width, torch.Generator().manual_seed(0))
+    return to_uint8(video), float(fps), f"procedural scene {width}x{height} ({file} not found)"
+
+
+def write_video(path: str, frames: Tensor, fps: float, crf: int) -> None:
+    """Encode ``(T, 3, H, W)`` frames (float or uint8) with libx264 veryfast, yuv420p (``crf=0``: lossless)."""
+    with VideoWriter(path, fps=fps, width=frames.shape[-1], height=frames.shape[-2], crf=crf) as writer:
+        for start in range(0, frames.shape[0], 64):
+            chunk = frames[start:start + 64]
+            writer.write(chunk if chunk.dtype == torch.uint8 else chunk.clamp(0, 1))
+
+
+def make_speed_clip(path: str, seconds: float, width: int, height: int, fps: int, seed: int) -> str:
+    """bikes.mp4 scaled to cover ``width x height`` (centre crop), looped to ``seconds``, shaken with the
+    default ``random_shake_path``, encoded with crf 18. One bilinear warp per frame does both."""
+    source, _, origin = source_clip("bikes.mp4")
+    num = int(round(seconds * fps))
+    src_h, src_w = source.shape[-2:]
+    scale = max(width / src_w, height / src_h)
+    off_x, off_y = (src_w * scale - width) / 2.0, (src_h * scale - height) / 2.0
+    # stable pixel = scale * (source pixel + 0.5) - 0.5 - offset (pixel centres, as a resize)
+    stable_homo_src = torch.tensor([[scale, 0.0, 0.5 * scale - 0.5 - off_x],
+                                    [0.0, scale, 0.5 * scale - 0.5 - off_y], [0.0, 0.0, 1.0]])
+    shake = random_shake_path(num, torch.Generator().manual_seed(seed))
+    shaky_homo_src = shake_to_homography(shake, height, width) @ stable_homo_src
+    with VideoWriter(path, fps=fps, width=width, height=height, crf=18) as writer:
+        for start in range(0, num, BATCH):
+            stop = min(start + BATCH, num)
+            frames = source[[t % source.shape[0] for t in range(start, stop)]].float() / 255.0
+            shaky = warp_perspective(frames, shaky_homo_src[start:stop], (height, width), mode="bilinear",
+                                     padding_mode="zeros", align_corners=True)
+            writer.write(shaky.clamp(0, 1))
+    print(f"  made {path}: {num} frames {width}x{height} from {origin}", flush=True)
+    return path
+
+
+class QualityClip(NamedTuple):
+    """A shaken clip with known motion: the input file the systems read, and what they are judged by.
+
+    Attributes:
+        name: clip name.
+        input_path: the losslessly encoded unstable clip.
+        unstable: ``(T, 3, H, W)`` the decoded input.
+        ground_truth: ``(T, 3, H, W)`` the stable frames through the same lossless 4:2:0 encode.
+        shaky_homo_stable: ``(T, 3, 3)`` true shake in pixels (stable -> shaky).
+        fps: frame rate.
+        origin: where the stable frames came from.
+    """
+
+    name: str
+    input_path: str
+    unstable: Tensor
+    ground_truth: Tensor
+    shaky_homo_stable: Tensor
+    fps: float
+    origin: str
+
+
+def make_quality_clip(name: str, workdir: str, seed: int, max_frames: Optional[int],
+                      keep: bool = False) -> QualityClip:
+    file, frames, static = CLIPS[name]
+    limit = frames if max_frames is None else (max_frames if frames is None else min(frames, max_frames))
+    source, fps, origin = source_clip(file, 1 if static else limit)
+    if static:
+        source = source[:1].expand(limit or 150, -1, -1, -1)
+        origin = f"frame 0 of {origin}, repeated"
+    stable = source.float() / 255.0
+    generator = torch.Generator().manual_seed(seed + sorted(CLIPS).index(name))
+    pair = make_unsteady_video(stable, generator, crop_ratio=0.0)
+    input_path = os.path.join(workdir, f"{name}_shaky_{len(stable)}f_seed{seed}.mp4")
+    gt_path = os.path.join(workdir, f"{name}_gt_{len(stable)}f.mp4")
+    write_video(input_path, pair.unstable, fps, crf=0)
+    write_video(gt_path, stable, fps, crf=0)
+    ground_truth = read_video(gt_path)
+    if not keep:
+        os.remove(gt_path)
+    return QualityClip(name, input_path, read_video(input_path), ground_truth, pair.shaky_homo_stable, fps, origin)
+
+
+# --------------------------------------------------------------------------------------------- systems
+
+def ours_command(method: str, inp: str, out: str) -> List[str]:
+    return [sys.executable, "-m", "stn_stab", "stabilize", inp, "-o", out, "--method", method, "--quiet"]
+
+
+def ffmpeg_command(inp: str, out: Optional[str], vf: str, threads: int) -> List[str]:
+    tail = ["-f", "null", "-"] if out is None else [*ENCODE, out]
+    return [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-nostdin", "-y", "-threads", str(threads),
+            "-i", inp, "-filter_threads", str(threads), "-vf", vf, "-threads", str(threads), *tail]
+
+
+def thread_env(threads: int) -> Dict[str, str]:
+    return {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads),
+            "PYTHONPATH": REPO_ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
+def run_system(system: str, inp: str, out: str, workdir: str, threads: int) -> ProcessStats:
+    """Run one system as separate process(es) on ``inp``; wall time and peak RSS over all its passes."""
+    env = thread_env(threads)
+    if system in ("vid.stab", "vid.stab-optzoom0"):
+        trf = os.path.join(workdir, os.path.basename(out) + ".trf")
+        detect = run_measured(ffmpeg_command(inp, None, f"vidstabdetect=result={trf}", threads), env)
+        if detect.returncode != 0:
+            return detect
+        options = ":optzoom=0" if system.endswith("optzoom0") else ""
+        transform = run_measured(ffmpeg_command(inp, out, f"vidstabtransform=input={trf}{options}", threads), env)
+        os.remove(trf)
+        return ProcessStats(detect.wall_s + transform.wall_s, max(detect.peak_rss_mb, transform.peak_rss_mb),
+                            transform.returncode, transform.stderr, transform.rss_source)
+    if system == "deshake":
+        return run_measured(ffmpeg_command(inp, out, "deshake", threads), env)
+    if system == "opencv-recipe":
+        return run_measured([sys.executable, os.path.abspath(__file__), "--opencv-recipe", inp, out], env)
+    return run_measured(ours_command(system, inp, out), env, cwd=REPO_ROOT)
+
+
+def _moving_average(curve: np.ndarray, radius: int) -> np.ndarray:
+    # the recipe's smooth(): a box filter of 2 r + 1 taps over an edge-padded curve
+    window = 2 * radius + 1
+    kernel = np.ones(window) / window
+    padded = np.pad(curve, (radius, radius), "edge")
+    return np.convolve(padded, kernel, mode="same")[radius:-radius]
+
+
+def opencv_recipe(inp: str, out: str, radius: int = 30, crop_ratio: float = CROP_RATIO) -> None:
+    """The LearnOpenCV point-feature stabiliser ("Video Stabilization Using Point Feature Matching").
+
+    ``goodFeaturesToTrack`` (200 corners, quality 0.01, distance 30, block 3) in frame ``t - 1``, tracked into
+    frame ``t`` with ``calcOpticalFlowPyrLK``, ``estimateAffinePartial2D`` -> (dx, dy, angle); the cumulative
+    trajectory is smoothed by a moving average of radius 30 and each frame is moved by ``smoothed -
+    trajectory`` with ``warpAffine``. Two differences from the published code: frame ``t`` is corrected
+    with its own trajectory (the recipe's loop applies frame ``t``'s correction plus the motion to ``t + 1``,
+    a one-frame lag), and the border is cropped by ``crop_ratio`` like ours instead of a 4 % zoom. A pair
+    without tracks keeps the identity. Same I/O as our CLI (PyAV reader, libx264 crf 18 veryfast writer).
+    """
+    info = probe_video(inp)
+    motion = [np.zeros(3)]
+    prev = None
+    for batch in VideoReader(inp, batch_size=BATCH):
+        for frame in to_uint8(batch.frames).permute(0, 2, 3, 1).numpy():
+            grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+            if prev is not None:
+                step = np.zeros(3)
+                pts = cv2.goodFeaturesToTrack(prev, maxCorners=200, qualityLevel=0.01, minDistance=30, blockSize=3)
+                if pts is not None:
+                    nxt, status, _ = cv2.calcOpticalFlowPyrLK(prev, grey, pts, None)
+                    good = status.reshape(-1) == 1
+                    if good.sum() >= 3:
+                        m, _ = cv2.estimateAffinePartial2D(pts[good], nxt[good])
+                        if m is not None:
+                            step = np.array([m[0, 2], m[1, 2], math.atan2(m[1, 0], m[0, 0])])
+                motion.append(step)
+            prev = grey
+    trajectory = np.cumsum(np.stack(motion), axis=0)
+    smoothed = np.stack([_moving_average(trajectory[:, i], radius) for i in range(3)], axis=1)
+    correction = smoothed - trajectory
+    out_h, out_w = crop_size(info.height, info.width, crop_ratio, True)
+    top, left = (info.height - out_h) // 2, (info.width - out_w) // 2
+    t = 0
+    with VideoWriter(out, fps=info.fps_fraction, width=out_w, height=out_h, crf=18) as writer:
+        for batch in VideoReader(inp, batch_size=BATCH):
+            rendered = []
+            for frame in to_uint8(batch.frames).permute(0, 2, 3, 1).numpy():
+                dx, dy, da = correction[t]
+                m = np.array([[math.cos(da), -math.sin(da), dx], [math.sin(da), math.cos(da), dy]])
+                warped = cv2.warpAffine(frame, m, (info.width, info.height))
+                rendered.append(warped[top:top + out_h, left:left + out_w])
+                t += 1
+            writer.write(torch.from_numpy(np.stack(rendered)).permute(0, 3, 1, 2))
+
+
+def write_oracle(clip: QualityClip, out: str) -> None:
+    """Undo the true shake exactly (the upper bound), cropped like ours and encoded like everyone."""
+    out_h, out_w = crop_size(clip.unstable.shape[-2], clip.unstable.shape[-1], CROP_RATIO, True)
+    restored = center_crop(undo_shake(clip.unstable, clip.shaky_homo_stable), out_h, out_w)
+    write_video(out, restored, clip.fps, crf=18)
+
+
+# ----------------------------------------------------------------------------------------------- speed
+
+def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict]:
+    width, height = (int(v) for v in args.speed_size.lower().split("x"))
+    md = ["## Speed (end to end, file to file)", "",
+          f"{width}x{height}, 30 fps; wall time from process start to the closed output file (our CLI: Python "
+          f"start-up, model load, both passes; vid.stab: detect + transform), {args.threads} threads "
+          "everywhere, libx264 veryfast crf 18 for every output. x vid.stab: fps relative to vid.stab "
+          "(> 1 = faster).", ""]
+    floor = run_measured([sys.executable, "-c", "import stn_stab.systems"], thread_env(args.threads))
+    md += [f"Python start-up floor (`python -c 'import stn_stab.systems'`): {floor.wall_s:.2f} s, "
+           f"{floor.peak_rss_mb:.0f} MB peak RSS (torch {torch.__version__}); our CLI and the OpenCV recipe "
+           "(same PyAV I/O) pay it, ffmpeg does not.", ""]
+    data: Dict[str, Dict] = {"startup_floor": {"wall_s": floor.wall_s, "peak_rss_mb": floor.peak_rss_mb}}
+    for seconds in args.durations:
+        clip = os.path.join(args.workdir, f"speed_{width}x{height}_{seconds:g}s_seed{args.seed}.mp4")
+        if not os.path.isfile(clip):
+            make_speed_clip(clip, seconds, width, height, 30, args.seed)
+        frames = probe_video(clip).num_frames
+        rows: Dict[str, Dict] = {}
+        for system in systems:
+            if system in ("oracle", "input"):
+                continue
+            out = os.path.join(args.workdir, f"speed_out_{system}.mp4")
+            stats = run_system(system, clip, out, args.workdir, args.threads)
+            row = {"wall_s": stats.wall_s, "fps": frames / stats.wall_s, "peak_rss_mb": stats.peak_rss_mb,
+                   "returncode": stats.returncode}
+            if stats.returncode != 0 or not os.path.isfile(out):
+                row["error"] = stats.stderr.strip()[-500:]
+                row["fps"] = float("nan")
+            else:
+                row["frames_out"] = probe_video(out).num_frames
+                os.remove(out)
+            rows[system] = row
+            print(f"  {seconds:g} s: {system}: {stats.wall_s:.1f} s, {row['fps']:.1f} fps, "
+                  f"{stats.peak_rss_mb:.0f} MB" + (f" FAILED: {row['error']}" if "error" in row else ""),
+                  flush=True)
+        base = rows.get("vid.stab", {}).get("fps", float("nan"))
+        table = [[_label(s), frames, r["wall_s"], r["fps"], r["fps"] / base, r["peak_rss_mb"]]
+                 for s, r in rows.items()]
+        md += [f"### {seconds:g} s ({frames} frames)", "",
+               markdown_table(["system", "frames", "wall (s)", "fps", "x vid.stab", "peak RSS (MB)"], table, 2),
+               ""]
+        data[f"{seconds:g}s"] = {"frames": frames, "clip": clip, "systems": rows}
+    return md, data
+
+
+# --------------------------------------------------------------------------------------------- quality
+
+QUALITY_COLUMNS = [("ssim", "SSIM", "higher"), ("mse", "MSE", "lower"), ("dx", "dx", "lower"), ("dy", "dy", "lower"),
+                   ("stability", "stability", "higher"), ("cropping_ratio", "cropping", "higher"),
+                   ("distortion", "distortion", "higher")]
+
+
+def center_crop(frames: Tensor, height: int, width: int) -> Tensor:
+    """The centred ``height x width`` window of ``(T, C, H, W)`` frames, at the offsets our border crop uses
+    (``(H - height) // 2``: the extra row / column of an odd margin goes at the bottom / right)."""
+    top, left = (frames.shape[-2] - height) // 2, (frames.shape[-1] - width) // 2
+    return frames[..., top:top + height, left:left + width].contiguous()
+
+
+def evaluate_output(path: str, clip: QualityClip) -> Dict[str, float]:
+    """Metrics of one output file inside the common 90 % centre region, frame-aligned with the ground truth."""
+    height, width = clip.unstable.shape[-2:]
+    out_h, out_w = crop_size(height, width, CROP_RATIO, True)
+    output = read_video(path)
+    num = min(output.shape[0], clip.ground_truth.shape[0])
+    if output.shape[-2] < out_h or output.shape[-1] < out_w:
+        raise ValueError(f"{path}: output {tuple(output.shape[-2:])} smaller than the common {out_h}x{out_w}")
+    output = center_crop(output[:num], out_h, out_w)
+    ground_truth = center_crop(clip.ground_truth[:num], out_h, out_w)
+    metrics = evaluate_video_pair(output, ground_truth, unstable=clip.unstable[:num])
+    metrics["frames"] = num
+    return metrics
+
+
+def quality(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict]:
+    md = ["## Quality against ground truth (synthetic shake with known motion)", "",
+          f"Shake: default `random_shake_path` (up to 1 deg, 3 % shift, 2 % zoom, EWMA 0.5), seed {args.seed}; "
+          "input encoded losslessly (x264 crf 0, 4:2:0), ground truth through the same encode. All outputs "
+          "libx264 crf 18, compared in the central region a 10 % border crop keeps. SSIM / MSE vs ground "
+          "truth; dx / dy: feature displacement vs ground truth (fraction of width / height, lower is better); "
+          "stability (Liu et al., higher is steadier), cropping ratio and distortion (input -> output "
+          "homographies, 1 = none); fps: wall-clock frames per second on this clip (whole process).", ""]
+    data: Dict[str, Dict] = {}
+    summary: Dict[str, Dict[str, float]] = {}
+    for name in args.clips:
+        clip = make_quality_clip(name, args.workdir, args.seed, args.quality_frames, args.keep)
+        height, width = clip.unstable.shape[-2:]
+        num = clip.unstable.shape[0]
+        print(f"  clip {name}: {num} frames {width}x{height} ({clip.origin})", flush=True)
+        rows: Dict[str, Dict] = {}
+        for system in systems:
+            out = os.path.join(args.workdir, f"{name}__{system}.mp4")
+            row: Dict = {}
+            if system == "input":
+                out = clip.input_path
+            elif system == "oracle":
+                write_oracle(clip, out)
+            else:
+                stats = run_system(system, clip.input_path, out, args.workdir, args.threads)
+                row.update(wall_s=stats.wall_s, fps=num / stats.wall_s, peak_rss_mb=stats.peak_rss_mb)
+                if stats.returncode != 0 or not os.path.isfile(out):
+                    row["error"] = stats.stderr.strip()[-500:]
+                    rows[system] = row
+                    print(f"    {system}: FAILED {row['error']}", flush=True)
+                    continue
+            tic = time.perf_counter()
+            row.update(evaluate_output(out, clip))
+            if system != "input" and not args.keep:
+                os.remove(out)
+            rows[system] = row
+            print(f"    {system}: SSIM {row['ssim']:.4f}, dx {row['dx']:.4f}, dy {row['dy']:.4f}, stability "
+                  f"{row.get('stability', float('nan')):.3f} (metrics {time.perf_counter() - tic:.1f} s)",
+                  flush=True)
+        table = [[_label(s)] + [r.get(k, float("nan")) for k, _, _ in QUALITY_COLUMNS] + [r.get("fps", float("nan"))]
+                 for s, r in rows.items()]
+        md += [f"### {name}: {num} frames, {width}x{height}, {clip.fps:g} fps ({clip.origin})", "",
+               markdown_table(["system"] + [h for _, h, _ in QUALITY_COLUMNS] + ["fps"], table, 4), ""]
+        data[name] = {"frames": num, "size": [width, height], "fps": clip.fps, "origin": clip.origin,
+                      "systems": rows}
+        summary[name] = {s: r.get("ssim", float("nan")) for s, r in rows.items()}
+        if not args.keep:
+            os.remove(clip.input_path)
+    if len(args.clips) > 1:
+        table = [[_label(s)] + [summary[c].get(s, float("nan")) for c in args.clips] for s in systems]
+        md += ["### SSIM summary", "", markdown_table(["system", *args.clips], table, 4), ""]
+    return md, data
+
+
+def _label(system: str) -> str:
+    if system in METHODS:
+        return f"ours: {system}" + (" (default)" if system == DEFAULT_METHOD else "")
+    return {"vid.stab": "vid.stab (ffmpeg, defaults)", "vid.stab-optzoom0": "vid.stab (optzoom=0: no zoom)",
+            "deshake": "deshake (ffmpeg, defaults)",
+            "opencv-recipe": "OpenCV flow recipe (r = 30)", "oracle": "oracle (true motion)",
+            "input": "input (unstabilised)"}.get(system, system)
+
+
+# ------------------------------------------------------------------------------------------------ main
+
+def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS),
+                        help="our systems to run (default: all of stn_stab.systems.METHODS)")
+    parser.add_argument("--clips", nargs="+", default=list(CLIPS), choices=list(CLIPS), help="quality clips")
+    parser.add_argument("--durations", nargs="+", type=float, default=[10.0, 60.0],
+                        help="speed clip lengths in seconds (10 60)")
+    parser.add_argument("--speed-size", default="1280x720", help="speed clip size WxH (1280x720)")
+    parser.add_argument("--quality-frames", type=int, default=None, help="cap the frames of each quality clip")
+    parser.add_argument("--skip-speed", action="store_true")
+    parser.add_argument("--skip-quality", action="store_true")
+    parser.add_argument("--no-peers", action="store_true", help="only our systems (and oracle / input)")
+    parser.add_argument("--threads", type=int, default=2, help="threads of every system (2)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the shakes (0)")
+    parser.add_argument("--workdir", default=os.path.join(tempfile.gettempdir(), "stn_stab_bench_video"),
+                        help="generated clips (speed clips are cached here) and outputs")
+    parser.add_argument("--keep", action="store_true", help="keep the quality inputs and outputs")
+    parser.add_argument("--out", default=os.path.join(RESULTS_DIR, "video.md"), help="markdown report")
+    parser.add_argument("--opencv-recipe", nargs=2, metavar=("INPUT", "OUTPUT"), help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.quality_frames is not None and args.quality_frames < 3:
+        parser.error("--quality-frames must be >= 3")
+    return args
+
+
+def main(argv: Optional[Sequence[str]] = None) -> None:
+    args = parse_args(argv)
+    warnings.filterwarnings("ignore", category=UserWarning)
+    if args.opencv_recipe:  # the peer runs in its own process, timed like the others
+        cv2.setNumThreads(int(os.environ.get("OMP_NUM_THREADS", "0")))
+        opencv_recipe(*args.opencv_recipe)
+        return
+    torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
+    os.makedirs(args.workdir, exist_ok=True)
+    peers = [] if args.no_peers else ["vid.stab", "deshake", "opencv-recipe"]
+    info = machine_info(args.threads)
+    version = subprocess.run([ffmpeg_exe(), "-version"], capture_output=True, text=True).stdout.split("\n")[0]
+    md = ["# Video benchmark: stn_stab vs vid.stab, deshake and the OpenCV recipe", "",
+          f"Machine: {info['cpu']}, {info['cores']} cores; torch {info['torch']}, OpenCV {info['opencv']}, "
+          f"{version}; {info['utc']}.", ""]
+    data: Dict = {"machine": info, "ffmpeg": version, "args": {k: v for k, v in vars(args).items()
+                                                                if k != "opencv_recipe"}}
+    if not args.skip_speed:
+        print("speed:", flush=True)
+        part, data["speed"] = speed(args, peers + list(args.methods))
+        md += part
+    if not args.skip_quality:
+        print("quality:", flush=True)
+        quality_peers = peers[:1] + ["vid.stab-optzoom0"] + peers[1:] if peers else []
+        part, data["quality"] = quality(args, ["input", "oracle", *quality_peers, *args.methods])
+        md += part
+    markdown = "\n".join(md)
+    json_path = write_report(markdown, data, args.out)
+    print("\n" + markdown)
+    print(f"\nwrote {args.out} and {json_path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,530 @@
+"""``stn-stab stabilize``: what the output keeps, the side outputs, and every kind of bad input.
+
+Every run goes through ``helpers.run_stabilize``, which also checks that the input file is byte-identical
+afterwards and that no temporary file is left next to the output.
+"""
+
+import csv
+import json
+import math
+import os
+import re
+import struct
+
+import av
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from stn_stab.cli import stabilize
+from stn_stab.io import probe_video
+from stn_stab.motion.estimator import MotionEstimator
+from stn_stab.stabilizer import StabilizerModule
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def decode_rgb(path):
+    """Reference decoder: (T, H, W, 3) uint8 with plain PyAV."""
+    with av.open(path) as container:
+        return np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)])
+
+
+def png_size(path):
+    """(width, height) from the IHDR chunk of a PNG file; checks the signature and the IEND chunk too."""
+    with open(path, "rb") as handle:
+        data = handle.read()
+    assert data[:8] == PNG_SIGNATURE
+    assert data[12:16] == b"IHDR"
+    assert data[-8:-4] == b"IEND"
+    return struct.unpack(">II", data[16:24])
+
+
+@pytest.fixture(scope="module")
+def full_run(full_mp4, tmp_path_factory, helpers):
+    """One run on the VFR + audio + rotation clip, with JSON transforms and a plot."""
+    folder = tmp_path_factory.mktemp("full_run")
+    output, transforms, plot = (str(folder / name) for name in ("out.mp4", "transforms.json", "path.png"))
+    result = helpers.run_stabilize(full_mp4.path, output, "--transforms", transforms, "--plot", plot,
+                                   quiet=False)
+    result.output, result.transforms, result.plot = output, transforms, plot
+    return result
+
+
+class TestOutput:
+    def test_exit_code_and_summary(self, full_run):
+        assert full_run.code == 0, full_run.err
+        assert full_run.out.startswith(f"{full_run.output}: 12 frames, 96x72 -> 88x66, ")
+        assert full_run.out.endswith(", audio kept\n") and full_run.out.count("\n") == 1  # bars: stderr
+
+    def test_progress_bars_on_stderr(self, full_run):
+        assert "1/2 motion" in full_run.err
+        assert "2/2 render" in full_run.err
+        assert "stn-stab:" not in full_run.err  # neither an error nor a warning
+
+    def test_frame_count(self, full_run, full_mp4):
+        assert probe_video(full_run.output).num_frames == full_mp4.num_frames
+        assert decode_rgb(full_run.output).shape[0] == full_mp4.num_frames
+
+    def test_vfr_timestamps_kept(self, full_run, full_mp4, helpers):
+        assert probe_video(full_run.output).time_base == full_mp4.time_base
+        assert helpers.decoded_pts(full_run.output) == full_mp4.pts == helpers.vfr_pts
+
+    def test_audio_kept(self, full_run, full_mp4, helpers):
+        source, kept = helpers.audio_facts(full_mp4.path), helpers.audio_facts(full_run.output)
+        assert kept is not None
+        assert kept.codec == source.codec == "aac"
+        assert kept.duration == pytest.approx(source.duration, abs=0.05)
+
+    def test_rotation_kept(self, full_run):
+        assert probe_video(full_run.output).rotation == 90
+
+    def test_size_is_the_even_crop(self, full_run):
+        # 5 % per side: floor(4.8) = 4 columns and floor(3.6) = 3 rows each side -> 88 x 66 (both even)
+        frames = decode_rgb(full_run.output)
+        assert frames.shape[1:] == (66, 88, 3)
+
+    def test_frames_are_the_warps_of_the_transforms(self, full_run, full_mp4):
+        # reference: OpenCV warps each input frame by its correction from the JSON, then crops 4 / 3 px
+        with open(full_run.transforms) as handle:
+            corrections = [np.array(f["correction"]).reshape(3, 3) for f in json.load(handle)["frames"]]
+        crop = np.array([[1.0, 0.0, -4.0], [0.0, 1.0, -3.0], [0.0, 0.0, 1.0]])
+        out = decode_rgb(full_run.output).astype(np.float64)
+        src = decode_rgb(full_mp4.path)
+        assert out.std() > 10  # a textured picture, not a flat or black one
+        assert max(abs(c[0, 2]) for c in corrections) > 1.0  # the frames do move
+        for t, correction in enumerate(corrections):
+            homo = crop @ correction
+            expected = cv2.warpPerspective(src[t], homo, (88, 66), flags=cv2.INTER_LINEAR).astype(np.float64)
+            inside = cv2.warpPerspective(np.ones(src.shape[1:3], np.uint8), homo, (88, 66), flags=cv2.INTER_NEAREST)
+            inside = cv2.erode(inside, np.ones((5, 5), np.uint8)).astype(bool)
+            assert inside.mean() > 0.6
+            error = np.abs(out[t] - expected)[inside].mean()
+            assert error < 6.0  # H.264 at crf 18 twice, 4:2:0 chroma on a 96x72 frame
+            # one pixel off is already far worse: the frames follow the written corrections to sub-pixel
+            assert np.abs(out[t] - np.roll(expected, 1, axis=1))[inside].mean() > 2 * error
+
+    def test_transforms_json(self, full_run, full_mp4):
+        with open(full_run.transforms) as handle:
+            data = json.load(handle)
+        frames = data["frames"]
+        assert data["num_frames"] == len(frames) == full_mp4.num_frames
+        assert [f["frame"] for f in frames] == list(range(full_mp4.num_frames))
+        assert [f["pts"] for f in frames] == full_mp4.pts
+        assert frames[3]["time_s"] == pytest.approx(full_mp4.pts[3] / 12800)
+        assert data["time_base"] == "1/12800"
+        for entry in frames:
+            assert len(entry["correction"]) == 9 and all(math.isfinite(v) for v in entry["correction"])
+            assert entry["correction"][8] == pytest.approx(1.0)
+        # the raw path starts at frame 0 itself; the scene pans right by ~1 px a frame, so x drifts
+        assert frames[0]["raw_x"] == frames[0]["raw_y"] == frames[0]["raw_angle"] == 0.0
+        assert abs(frames[-1]["raw_x"]) > 1.0
+
+    def test_smoothed_path_is_smooth(self, full_run):
+        with open(full_run.transforms) as handle:
+            frames = json.load(handle)["frames"]
+        for axis in ("x", "y", "angle"):
+            raw = np.array([f[f"raw_{axis}"] for f in frames])
+            smooth = np.array([f[f"smooth_{axis}"] for f in frames])
+            # the clip shakes back and forth every frame: the second differences of the raw path are large
+            assert np.abs(np.diff(smooth, 2)).mean() < 0.2 * np.abs(np.diff(raw, 2)).mean(), axis
+
+    def test_output_is_steadier_than_input(self, full_run, full_mp4):
+        # frame-to-frame change on the common centre: the +-3 px shake is gone, only the slow pan is left
+        out = decode_rgb(full_run.output).astype(np.float64)[:, 8:-8, 8:-8]
+        src = decode_rgb(full_mp4.path).astype(np.float64)[:, 11:-11, 12:-12]
+        assert np.abs(np.diff(out, axis=0)).mean() < 0.7 * np.abs(np.diff(src, axis=0)).mean()
+
+    def test_plot_is_a_png(self, full_run):
+        assert png_size(full_run.plot) == (900, 700)
+        image = cv2.imread(full_run.plot)
+        assert image is not None and image.shape == (700, 900, 3)
+        assert image.std() > 5  # curves and labels, not a blank canvas
+
+
+class TestTransformsCsv:
+    def test_header_and_one_row_per_frame(self, plain_mp4, tmp_path, helpers):
+        table = str(tmp_path / "t.csv")
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--transforms", table)
+        assert result.code == 0, result.err
+        with open(table, newline="") as handle:
+            rows = list(csv.reader(handle))
+        header, body = rows[0], rows[1:]
+        assert header[:3] == ["frame", "pts", "time_s"]
+        assert header[3:12] == [f"h{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)]
+        assert header[12:] == ["raw_x", "raw_y", "raw_angle", "smooth_x", "smooth_y", "smooth_angle"]
+        assert len(body) == plain_mp4.num_frames
+        assert [int(r[0]) for r in body] == list(range(plain_mp4.num_frames))
+        assert [int(r[1]) for r in body] == helpers.decoded_pts(plain_mp4.path)
+        assert all(len(r) == len(header) and all(math.isfinite(float(v)) for v in r) for r in body)
+
+    def test_no_progress_and_no_output_with_quiet(self, plain_mp4, tmp_path, helpers):
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"))
+        assert (result.code, result.out, result.err) == (0, "", "")
+
+
+class TestFormats:
+    @pytest.mark.parametrize("clip", ["odd_mkv", "gray_mkv", "tenbit_clip", "alpha_mov"])
+    def test_pixel_formats_work(self, clip, request, tmp_path, helpers):
+        source = request.getfixturevalue(clip)
+        output = str(tmp_path / "o.mp4")
+        result = helpers.run_stabilize(source.path, output)
+        assert result.code == 0, result.err
+        frames = decode_rgb(output)
+        expected = {(96, 72): (66, 88), (97, 73): (66, 88)}[(source.width, source.height)]
+        assert frames.shape == (source.num_frames,) + expected + (3,)
+        assert frames.astype(np.float64).std() > 10
+        # the same instants (Matroska stores ms, the MP4 its own unit)
+        src_info, out_info = probe_video(source.path), probe_video(output)
+        src_t = [p * src_info.time_base for p in helpers.decoded_pts(source.path)]
+        out_t = [p * out_info.time_base for p in helpers.decoded_pts(output)]
+        assert [float(t) for t in out_t] == pytest.approx([float(t) for t in src_t], abs=1e-3)
+
+    def test_grey_stays_grey(self, gray_mkv, tmp_path, helpers):
+        output = str(tmp_path / "o.mp4")
+        assert helpers.run_stabilize(gray_mkv.path, output).code == 0
+        frames = decode_rgb(output).astype(np.int32)
+        assert np.abs(frames[..., 0] - frames[..., 1]).max() <= 3
+        assert np.abs(frames[..., 2] - frames[..., 1]).max() <= 3
+
+    def test_odd_size_without_crop_is_made_even(self, odd_mkv, tmp_path, helpers):
+        output = str(tmp_path / "o.mp4")
+        result = helpers.run_stabilize(odd_mkv.path, output, "--crop", "0")
+        assert result.code == 0, result.err
+        assert decode_rgb(output).shape[1:3] == (72, 96)
+
+    @pytest.mark.parametrize("method", ["translation-ewma", "homography-ma", "translation-mvi"])
+    def test_other_methods(self, method, plain_mp4, tmp_path, helpers):
+        output = str(tmp_path / "o.mkv")
+        result = helpers.run_stabilize(plain_mp4.path, output, "--method", method, "--crop", "0.2")
+        assert result.code == 0, result.err
+        frames = decode_rgb(output)
+        assert frames.shape == (plain_mp4.num_frames, 58, 78, 3)  # 96 - 2 * 9 = 78 -> even; 72 - 2 * 7 = 58
+
+    def test_filter_and_level(self, plain_mp4, tmp_path, helpers):
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--method", "similarity-filter",
+                                       "--filter", "kalman", "--level", "5")
+        assert result.code == 0, result.err
+
+
+class TestBadInput:
+    """Each bad input: exit 2, one line on stderr, no output file, and the input untouched."""
+
+    @pytest.mark.parametrize("clip, fragment", [
+        ("garbage_mp4", "not a video file"),
+        ("audio_only_m4a", "no video stream (found: 1 audio)"),
+        ("zero_frame_mkv", "0 frame(s), at least 2 needed"),
+        ("one_frame_mp4", "1 frame(s), at least 2 needed"),
+        ("truncated_mp4", "corrupt video data after frame"),
+        ("truncated_plain_mp4", "not a video file FFmpeg can open"),
+        ("cut_one_frame_mp4", "only 1 decodable frame(s); need at least 2"),
+        ("small_mp4", "frames too small (30x24); need at least 32x32"),
+    ])
+    def test_bad_video(self, clip, fragment, request, tmp_path, helpers):
+        source = request.getfixturevalue(clip)
+        path = source if isinstance(source, str) else source.path
+        output = tmp_path / "o.mp4"
+        result = helpers.run_stabilize(path, str(output), "--transforms", str(tmp_path / "t.json"))
+        helpers.assert_one_line_error(result, fragment)
+        assert sorted(os.listdir(tmp_path)) == []
+
+    def test_video_that_ends_early_is_kept_with_a_warning(self, cut_mp4, tmp_path, helpers):
+        # cut at a packet boundary: nothing is damaged, the file just holds fewer frames than its header says
+        output = str(tmp_path / "o.mp4")
+        result = helpers.run_stabilize(cut_mp4, output)
+        assert result.code == 0, result.err
+        assert len(result.err_lines) == 1
+        assert re.fullmatch(r"stn-stab: warning: .*cut\.mp4: the video ended after (\d+) of the 16 frames "
+                            r"its header states \(truncated file\?\)", result.err_lines[0])
+        kept = int(re.search(r"after (\d+) of", result.err_lines[0]).group(1))
+        assert 2 <= kept < 16
+        assert decode_rgb(output).shape[0] == kept
+        assert helpers.decoded_pts(output) == helpers.decoded_pts(cut_mp4)
+
+    def test_progress_bars_cleared_before_the_error(self, truncated_mp4, tmp_path, helpers):
+        # without --quiet the motion bar was drawn; it is erased (no newline), so one line remains
+        result = helpers.run_stabilize(truncated_mp4, str(tmp_path / "o.mp4"), quiet=False)
+        assert result.code == 2
+        assert "1/2 motion" in result.err
+        lines = result.err.split("\n")
+        assert len(lines) == 2 and lines[1] == ""
+        assert lines[0].split("\r")[-1].startswith("stn-stab: error: ")
+
+    def test_missing_file(self, tmp_path, helpers):
+        result = helpers.run_stabilize(str(tmp_path / "nope.mp4"), str(tmp_path / "o.mp4"))
+        helpers.assert_one_line_error(result, "nope.mp4: no such file")
+        assert os.listdir(tmp_path) == []
+
+    def test_folder_as_input(self, tmp_path, helpers):
+        (tmp_path / "clip.mp4").mkdir()
+        result = helpers.run_stabilize(str(tmp_path / "clip.mp4"), str(tmp_path / "o.mp4"))
+        helpers.assert_one_line_error(result, "is a folder")
+
+    def test_text_file(self, tmp_path, helpers):
+        text = tmp_path / "notes.mp4"
+        text.write_text("not a video\n")
+        result = helpers.run_stabilize(str(text), str(tmp_path / "o.mp4"))
+        helpers.assert_one_line_error(result, "not a video file")
+
+    def test_unreadable_input(self, plain_mp4, tmp_path, helpers, monkeypatch):
+        # running as root defeats chmod, so the OS's answer is simulated
+        def denied(path, min_frames=1):
+            raise PermissionError(13, "Permission denied", path)
+
+        monkeypatch.setattr(stabilize, "probe_video", denied)
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"))
+        helpers.assert_one_line_error(result, "Permission denied")
+
+
+class TestBadOutput:
+    def test_output_is_the_input(self, plain_mp4, helpers):
+        result = helpers.run_stabilize(plain_mp4.path, plain_mp4.path)
+        helpers.assert_one_line_error(result, "output is the input file itself")
+
+    def test_output_is_a_link_to_the_input(self, plain_mp4, tmp_path, helpers):
+        link = tmp_path / "link.mp4"
+        link.symlink_to(plain_mp4.path)
+        result = helpers.run_stabilize(plain_mp4.path, str(link))
+        helpers.assert_one_line_error(result, "output is the input file itself")
+        assert os.path.islink(link)
+
+    def test_missing_output_folder(self, plain_mp4, tmp_path, helpers):
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "missing" / "o.mp4"))
+        helpers.assert_one_line_error(result, "does not exist")
+        assert os.listdir(tmp_path) == []
+
+    def test_output_folder_is_a_file(self, plain_mp4, tmp_path, helpers):
+        (tmp_path / "file").write_text("x")
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "file" / "o.mp4"))
+        helpers.assert_one_line_error(result, "is not a folder")
+
+    def test_unwritable_output_folder_simulated(self, plain_mp4, tmp_path, helpers, monkeypatch):
+        folder = str(tmp_path)
+        real_access = os.access
+        monkeypatch.setattr(os, "access", lambda p, mode: False if os.path.abspath(p) == folder
+                            else real_access(p, mode))
+        result = helpers.run_stabilize(plain_mp4.path, os.path.join(folder, "o.mp4"))
+        helpers.assert_one_line_error(result, "is not writable")
+        assert os.listdir(tmp_path) == []
+
+    @pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root can write anywhere")
+    def test_unwritable_output_folder(self, plain_mp4, tmp_path, helpers):
+        folder = tmp_path / "ro"
+        folder.mkdir()
+        folder.chmod(0o500)
+        try:
+            result = helpers.run_stabilize(plain_mp4.path, str(folder / "o.mp4"))
+        finally:
+            folder.chmod(0o700)
+        helpers.assert_one_line_error(result, "is not writable")
+
+    @pytest.mark.parametrize("name", ["o.avi", "o.webm", "o"])
+    def test_unsupported_extension(self, name, plain_mp4, tmp_path, helpers):
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / name))
+        helpers.assert_one_line_error(result, "unsupported output extension")
+
+    def test_output_is_a_folder(self, plain_mp4, tmp_path, helpers):
+        (tmp_path / "o.mp4").mkdir()
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"))
+        helpers.assert_one_line_error(result, "is a folder")
+
+    @pytest.mark.parametrize("flag, name, fragment", [
+        ("--transforms", "t.txt", "expected one of .json, .csv"),
+        ("--plot", "p.jpg", "expected one of .png"),
+        ("--transforms", os.path.join("missing", "t.json"), "does not exist"),
+        ("--plot", os.path.join("missing", "p.png"), "does not exist"),
+    ])
+    def test_bad_side_output(self, flag, name, fragment, plain_mp4, tmp_path, helpers):
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), flag, str(tmp_path / name))
+        helpers.assert_one_line_error(result, fragment)
+        assert os.listdir(tmp_path) == []  # checked before any work: no video either
+
+
+    def test_side_output_is_the_input(self, plain_mp4, tmp_path, helpers):
+        # FFmpeg goes by the content, not the name: a video called .csv still opens
+        disguised = tmp_path / "clip.csv"
+        disguised.write_bytes(open(plain_mp4.path, "rb").read())
+        result = helpers.run_stabilize(str(disguised), str(tmp_path / "o.mp4"), "--transforms", str(disguised))
+        helpers.assert_one_line_error(result, "is the input; choose another name")
+        assert sorted(os.listdir(tmp_path)) == ["clip.csv"]
+
+
+class TestBadArguments:
+    @pytest.mark.parametrize("extra, fragment", [
+        (["--crop", "0.95"], "--crop must be in [0, 0.9)"),
+        (["--crop", "nan"], "--crop must be in [0, 0.9)"),
+        (["--batch-size", "0"], "--batch-size must be >= 1"),
+        (["--refine", "-1"], "--refine must be >= 0"),
+        (["--crf", "60"], "--crf must be in [0, 51]"),
+        (["--level", "-3"], "--level must be a positive number"),
+        (["--device", "nonsense"], "--device nonsense"),
+        (["--device", "mps"], "use cpu or cuda"),
+        (["--method", "translation-ewma", "--filter", "kalman"], "takes no --filter/--level"),
+        (["--filter", "butterworth", "--level", "2000"], "below the Nyquist frequency"),
+    ])
+    def test_rejected(self, extra, fragment, plain_mp4, tmp_path, helpers):
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), *extra)
+        helpers.assert_one_line_error(result, fragment)
+        assert os.listdir(tmp_path) == []
+
+    @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
+    def test_cuda_without_gpu(self, plain_mp4, tmp_path, helpers):
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--device", "cuda")
+        helpers.assert_one_line_error(result, "CUDA is not available")
+
+    @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+    def test_cuda(self, plain_mp4, tmp_path, helpers):
+        output = str(tmp_path / "o.mp4")
+        result = helpers.run_stabilize(plain_mp4.path, output, "--device", "cuda")
+        assert result.code == 0, result.err
+        assert decode_rgb(output).shape == (plain_mp4.num_frames, 66, 88, 3)
+
+    def test_missing_weights(self, plain_mp4, tmp_path, helpers):
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--weights",
+                                       str(tmp_path / "w.pt"))
+        helpers.assert_one_line_error(result, "weights not found")
+
+    def test_garbage_weights(self, plain_mp4, tmp_path, helpers):
+        weights = tmp_path / "w.pt"
+        weights.write_bytes(b"\x00garbage" * 50)
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--weights", str(weights))
+        helpers.assert_one_line_error(result, "cannot load")
+
+
+class TestExistingOutput:
+    def make_existing(self, tmp_path, name="o.mp4", text=b"previous result"):
+        path = tmp_path / name
+        path.write_bytes(text)
+        return str(path)
+
+    def test_replaced_on_success(self, plain_mp4, tmp_path, helpers):
+        output = self.make_existing(tmp_path)
+        result = helpers.run_stabilize(plain_mp4.path, output)
+        assert result.code == 0, result.err
+        assert decode_rgb(output).shape[0] == plain_mp4.num_frames
+
+    def test_untouched_after_bad_input(self, garbage_mp4, tmp_path, helpers):
+        output = self.make_existing(tmp_path)
+        digest = helpers.sha256(output)
+        helpers.assert_one_line_error(helpers.run_stabilize(garbage_mp4, output), "not a video file")
+        assert helpers.sha256(output) == digest
+
+    def test_untouched_after_failure_while_rendering(self, plain_mp4, tmp_path, helpers, monkeypatch):
+        output = self.make_existing(tmp_path)
+        transforms = self.make_existing(tmp_path, "t.json", b"{}")
+        digests = helpers.sha256(output), helpers.sha256(transforms)
+        real_render = StabilizerModule.render
+        calls = []
+
+        def render_then_fail(module, frames, corrections):
+            calls.append(frames.shape[0])
+            if len(calls) == 2:  # the first batch is encoded already
+                raise RuntimeError("simulated failure in the second batch")
+            return real_render(module, frames, corrections)
+
+        monkeypatch.setattr(StabilizerModule, "render", render_then_fail)
+        result = helpers.run_stabilize(plain_mp4.path, output, "--transforms", transforms)
+        helpers.assert_one_line_error(result, "RuntimeError: simulated failure in the second batch", code=1)
+        assert "internal error" in result.err and "--debug" in result.err
+        assert len(calls) == 2
+        assert (helpers.sha256(output), helpers.sha256(transforms)) == digests
+        assert sorted(os.listdir(tmp_path)) == ["o.mp4", "t.json"]
+
+    def test_untouched_after_interrupt(self, plain_mp4, tmp_path, helpers, monkeypatch):
+        output = self.make_existing(tmp_path)
+        digest = helpers.sha256(output)
+
+        def interrupt(module, frames, corrections):
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(StabilizerModule, "render", interrupt)
+        result = helpers.run_stabilize(plain_mp4.path, output)
+        assert result.code == 130
+        assert result.err_lines == ["stn-stab: interrupted; no output written"]
+        assert helpers.sha256(output) == digest
+
+    def test_debug_shows_the_traceback(self, plain_mp4, tmp_path, helpers, monkeypatch):
+        def fail(module, frames, corrections):
+            raise RuntimeError("boom")
+
+        monkeypatch.setattr(StabilizerModule, "render", fail)
+        with pytest.raises(RuntimeError, match="boom"):
+            helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--debug")
+        assert os.listdir(tmp_path) == []
+
+
+class TestNonFiniteMotion:
+    """NaN from the network becomes no motion for that pair, counted in one warning line."""
+
+    def patch_nan(self, monkeypatch, rows):
+        real = MotionEstimator.estimate_pairs
+
+        def estimate_with_nan(estimator, ref, cur):
+            homo = real(estimator, ref, cur).clone()
+            homo[rows(homo.shape[0])] = float("nan")
+            return homo
+
+        monkeypatch.setattr(MotionEstimator, "estimate_pairs", estimate_with_nan)
+
+    def test_some_pairs(self, plain_mp4, tmp_path, helpers, monkeypatch):
+        # batches of 4 frames: 3 + 4 + 2 lag-1 pairs in three calls, the first pair of each is NaN
+        self.patch_nan(monkeypatch, lambda n: [0])
+        output = str(tmp_path / "o.mp4")
+        result = helpers.run_stabilize(plain_mp4.path, output, "--transforms", str(tmp_path / "t.json"))
+        assert result.code == 0
+        assert result.err_lines == ["stn-stab: warning: 3 of 9 motion estimate(s) were non-finite or degenerate; "
+                                    "used no motion (identity) for those frame pairs"]
+        assert decode_rgb(output).shape[0] == plain_mp4.num_frames
+        with open(tmp_path / "t.json") as handle:
+            frames = json.load(handle)["frames"]
+        assert all(math.isfinite(v) for f in frames for v in f["correction"])
+
+    def test_all_pairs(self, plain_mp4, tmp_path, helpers, monkeypatch):
+        self.patch_nan(monkeypatch, lambda n: slice(None))
+        output = str(tmp_path / "o.mp4")
+        result = helpers.run_stabilize(plain_mp4.path, output, "--transforms", str(tmp_path / "t.json"))
+        assert result.code == 0
+        assert len(result.err_lines) == 1 and "9 of 9 motion estimate(s)" in result.err_lines[0]
+        with open(tmp_path / "t.json") as handle:
+            frames = json.load(handle)["frames"]
+        # no motion at all: a still camera path and identity corrections
+        assert all(f["raw_x"] == f["raw_y"] == f["raw_angle"] == 0.0 for f in frames)
+        assert all(f["correction"] == pytest.approx([1, 0, 0, 0, 1, 0, 0, 0, 1], abs=1e-6) for f in frames)
+        # identity correction = the centre crop of the input (up to the H.264 loss)
+        out = decode_rgb(output).astype(np.float64)
+        src = decode_rgb(plain_mp4.path).astype(np.float64)
+        error = np.abs(out - src[:, 3:69, 4:92]).mean()
+        assert error < 6.0
+        assert np.abs(out - src[:, 3:69, 5:93]).mean() > 2 * error
+
+    def test_lagged_method(self, plain_mp4, tmp_path, helpers, monkeypatch):
+        # homography-ma estimates lags 1..20: 0 + 1 + ... + 9 = 45 pairs for 10 frames, all NaN here
+        self.patch_nan(monkeypatch, lambda n: slice(None))
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--method", "homography-ma")
+        assert result.code == 0
+        assert len(result.err_lines) == 1 and "45 of 45 motion estimate(s)" in result.err_lines[0]
+
+
+class TestHelpers:
+    def test_strictly_increasing(self):
+        assert stabilize.strictly_increasing([0, 5, 5, 3, 9]) == ([0, 5, 6, 7, 9], 2)
+        assert stabilize.strictly_increasing([0, 1, 2]) == ([0, 1, 2], 0)
+
+    def test_repeated_timestamps_are_fixed(self, plain_mp4, tmp_path, helpers, monkeypatch):
+        from stn_stab.io import VideoReader
+
+        real_iter = VideoReader.__iter__
+
+        def repeating(reader):
+            for batch in real_iter(reader):
+                yield batch._replace(pts=[batch.pts[0]] * len(batch.pts))
+
+        monkeypatch.setattr(VideoReader, "__iter__", repeating)
+        output = str(tmp_path / "o.mp4")
+        result = helpers.run_stabilize(plain_mp4.path, output)
+        assert result.code == 0
+        assert result.err_lines == ["stn-stab: warning: 7 repeated or decreasing timestamp(s) moved forward by "
+                                    "one tick"]
+        pts = helpers.decoded_pts(output)
+        assert len(pts) == plain_mp4.num_frames and pts == sorted(set(pts))
