@@ -96,6 +96,13 @@ def source_clip(file: str, max_frames: Optional[int] = None) -> Tuple[Tensor, fl
     return to_uint8(video), float(fps), f"procedural scene {width}x{height} ({file} not found)"
 
 
+def center_crop(frames: Tensor, height: int, width: int) -> Tensor:
+    """The centred ``height x width`` window of ``(T, C, H, W)`` frames, at the offsets our border crop uses
+    (``(H - height) // 2``: the extra row / column of an odd margin goes at the bottom / right)."""
+    top, left = (frames.shape[-2] - height) // 2, (frames.shape[-1] - width) // 2
+    return frames[..., top:top + height, left:left + width].contiguous()
+
+
 def write_video(path: str, frames: Tensor, fps: float, crf: int) -> None:
     """Encode ``(T, 3, H, W)`` frames (float or uint8) with libx264 veryfast, yuv420p (``crf=0``: lossless)."""
     with VideoWriter(path, fps=fps, width=frames.shape[-1], height=frames.shape[-2], crf=crf) as writer:
@@ -322,13 +329,6 @@ def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict
 QUALITY_COLUMNS = [("ssim", "SSIM", "higher"), ("mse", "MSE", "lower"), ("dx", "dx", "lower"), ("dy", "dy", "lower"),
                    ("stability", "stability", "higher"), ("cropping_ratio", "cropping", "higher"),
                    ("distortion", "distortion", "higher")]
-
-
-def center_crop(frames: Tensor, height: int, width: int) -> Tensor:
-    """The centred ``height x width`` window of ``(T, C, H, W)`` frames, at the offsets our border crop uses
-    (``(H - height) // 2``: the extra row / column of an odd margin goes at the bottom / right)."""
-    top, left = (frames.shape[-2] - height) // 2, (frames.shape[-1] - width) // 2
-    return frames[..., top:top + height, left:left + width].contiguous()
 
 
 def evaluate_output(path: str, clip: QualityClip) -> Dict[str, float]:

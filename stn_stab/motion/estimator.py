@@ -9,7 +9,6 @@ from torch import Tensor, nn
 from stn_stab.motion.checkpoint import load_localization
 from stn_stab.motion.localization import LocalizationNet, crop_normalized_to_frame_pixels, prepare_frames
 from stn_stab.motion.refine import lucas_kanade_refine
-from stn_stab.motion.transformer import estimate_prepared
 
 
 def sanitize_homographies(homographies: Tensor) -> Tuple[Tensor, int]:
@@ -83,7 +82,7 @@ class MotionEstimator(nn.Module):
         for start in range(0, ref_prepared.shape[0], self.batch_size):
             stop = start + self.batch_size
             ref, cur = ref_prepared[start:stop], cur_prepared[start:stop]
-            homo = estimate_prepared(self.localization, ref, cur, self.refine_iterations)
+            homo = self.localization.estimate(ref, cur, self.refine_iterations)
             out.append(lucas_kanade_refine(ref, cur, homo, self.lk_iterations, self.lk_coarse_iterations))
         if len(out) == 0:
             return torch.zeros(0, 3, 3, dtype=ref_prepared.dtype, device=ref_prepared.device)

@@ -5,6 +5,7 @@ from typing import List, Tuple
 
 import torch
 import torch.nn.functional as F
+from kornia.geometry.transform import warp_perspective
 from torch import Tensor, nn
 
 from stn_stab.geometry import normalized_corners
@@ -88,6 +89,17 @@ def crop_normalized_to_frame_pixels(ref_homo_cur_norm: Tensor, height: int, widt
     return pix_from_norm @ ref_homo_cur_norm @ norm_from_pix
 
 
+def _norm_to_net_pixels(homo_norm: Tensor) -> Tensor:
+    """Normalised -> 160x120 network-pixel coordinates."""
+    pix_from_norm = torch.zeros(3, 3, dtype=homo_norm.dtype, device=homo_norm.device)
+    pix_from_norm[0, 0] = (160 - 1) / 2.0
+    pix_from_norm[0, 2] = (160 - 1) / 2.0
+    pix_from_norm[1, 1] = (120 - 1) / 2.0
+    pix_from_norm[1, 2] = (120 - 1) / 2.0
+    pix_from_norm[2, 2] = 1.0
+    return pix_from_norm @ homo_norm @ torch.linalg.inv(pix_from_norm)
+
+
 def _conv_block(in_ch: int, out_ch: int, stride: int, kernel: int = 3) -> nn.Sequential:
     return nn.Sequential(
         nn.Conv2d(in_ch, out_ch, kernel, stride=stride, padding=kernel // 2, bias=False),
@@ -168,6 +180,23 @@ class LocalizationNet(nn.Module):
         if ref.shape != cur.shape:
             raise ValueError(f"ref and cur must have the same shape, got {ref.shape} and {cur.shape}")
         return self.forward_prepared(prepare_frames(ref), prepare_frames(cur))
+
+    @torch.jit.export
+    def estimate(self, ref_prepared: Tensor, cur_prepared: Tensor, refine_iterations: int = 0) -> Tensor:
+        """``ref_homo_cur_norm`` ``(B, 3, 3)`` from prepared inputs ``(B, 1, 120, 160)``.
+
+        With ``refine_iterations > 0`` the estimate is refined iteratively (as in IC-STN): ``cur`` is warped
+        by the current estimate, the network estimates the residual motion, and the two are composed:
+        ``ref_homo_cur = ref_homo_warped @ warped_homo_cur``. (A method, not a free function taking the
+        module, so that differently sized networks script in one process.)
+        """
+        ref_homo_cur = self.to_homography(self.forward_prepared(ref_prepared, cur_prepared))
+        for _ in range(refine_iterations):
+            warped = warp_perspective(cur_prepared, _norm_to_net_pixels(ref_homo_cur), (120, 160),
+                                      mode="bilinear", padding_mode="zeros", align_corners=True)
+            ref_homo_warped = self.to_homography(self.forward_prepared(ref_prepared, warped))
+            ref_homo_cur = ref_homo_warped @ ref_homo_cur
+        return ref_homo_cur
 
     @torch.jit.export
     def to_homography(self, raw: Tensor) -> Tensor:
