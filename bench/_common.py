@@ -242,8 +242,8 @@ def fmt(value: Any, digits: int = 3) -> str:
     if isinstance(value, (float, np.floating)):
         if not np.isfinite(value):
             return "-" if np.isnan(value) else str(value)
-        if value != 0 and (abs(value) >= 1e5 or abs(value) < 10 ** -digits):
-            return f"{value:.{digits - 1}e}"
+        if digits > 0 and value != 0 and (abs(value) >= 1e5 or abs(value) < 10 ** -digits):
+            return f"{value:.{max(digits - 1, 1)}e}"
         return f"{value:.{digits}f}"
     return str(value)
 

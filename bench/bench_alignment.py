@@ -8,7 +8,7 @@ percentile corner error (px at 160x120, ``corner_error_px``), MSE3 (thesis Ch. 4
 and estimated 8-parameter vectors in normalised coordinates), failures and throughput (pairs/s, estimation
 only, median of ``--repeats`` runs).
 
-Run (about 10 min for 1,000 pairs on 2 cores, mostly ECC)::
+Run (15-20 min for 1,000 pairs on 2 cores, mostly the Lucas-Kanade variants and ECC)::
 
     PYTHONPATH=. python bench/bench_alignment.py [--pairs 1000] [--seed 0] [--threads 2] [--weights W.pt]
 """
@@ -231,10 +231,11 @@ def run(args: argparse.Namespace) -> Tuple[str, Dict]:
     weights = args.weights or DEFAULT_WEIGHTS
     estimators = methods(net)
     info = machine_info(args.threads)
+    recorded = ", ".join(f"{k} {v:.4g}" for k, v in checkpoint_metrics(weights).items()) or "none"
     md: List[str] = ["# Alignment benchmark: STN vs ORB+RANSAC vs ECC", ""]
     md.append(f"{args.pairs} pairs per condition, 160x120, `JitterRange()` defaults, seed {args.seed}, "
               f"{len(photos)} scikit-image photos ({', '.join(SKIMAGE_PHOTOS)}). Weights `{weights}` "
-              f"(recorded metrics: {checkpoint_metrics(weights) or 'none'}). Machine: {info['cpu']}, "
+              f"(recorded: {recorded}). Machine: {info['cpu']}, "
               f"{info['cores']} cores, {args.threads} threads; torch {info['torch']}, OpenCV {info['opencv']}; "
               f"{info['utc']}.")
     md.append("")

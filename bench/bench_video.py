@@ -13,7 +13,7 @@ same lossless 4:2:0 encode. Every system stabilises the same input: ours (each `
 deshake with defaults, the LearnOpenCV optical-flow recipe, and the oracle that undoes the true shake. All
 outputs are compared in the central region that a 10 % border crop keeps (centre crop to 90 %): SSIM and
 MSE against the ground truth, feature displacement dx / dy (fractions of width / height), stability score,
-cropping ratio and distortion (``stn_stab.metrics.evaluate_video_pair``).
+cropping ratio and distortion (``stn_stab.metrics``, as ``evaluate_video_pair`` defines them).
 
 Run (see bench/README.md for durations)::
 
@@ -54,7 +54,15 @@ from stn_stab.data.jitter import random_shake_path, shake_to_homography
 from stn_stab.data.procedural import render_scene_video
 from stn_stab.data.synthetic_video import make_unsteady_video, undo_shake
 from stn_stab.io import VideoReader, VideoWriter, probe_video
-from stn_stab.metrics import evaluate_video_pair
+from stn_stab.metrics.functional import (
+    cropping_ratio_from_homographies,
+    distortion_from_homographies,
+    estimate_homographies,
+    feature_displacement,
+    stability_score,
+    video_mse,
+    video_ssim,
+)
 from stn_stab.synthesis.crop import crop_size
 from stn_stab.systems import DEFAULT_METHOD, METHODS
 
@@ -291,14 +299,16 @@ def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict
            f"{floor.peak_rss_mb:.0f} MB peak RSS (torch {torch.__version__}); our CLI and the OpenCV recipe "
            "(same PyAV I/O) pay it, ffmpeg does not.", ""]
     data: Dict[str, Dict] = {"startup_floor": {"wall_s": floor.wall_s, "peak_rss_mb": floor.peak_rss_mb}}
+    long_methods = args.methods if args.long_methods is None else args.long_methods
     for seconds in args.durations:
         clip = os.path.join(args.workdir, f"speed_{width}x{height}_{seconds:g}s_seed{args.seed}.mp4")
         if not os.path.isfile(clip):
             make_speed_clip(clip, seconds, width, height, 30, args.seed)
         frames = probe_video(clip).num_frames
         rows: Dict[str, Dict] = {}
+        longer = seconds > min(args.durations)
         for system in systems:
-            if system in ("oracle", "input"):
+            if system in ("oracle", "input") or (longer and system in METHODS and system not in long_methods):
                 continue
             out = os.path.join(args.workdir, f"speed_out_{system}.mp4")
             stats = run_system(system, clip, out, args.workdir, args.threads)
@@ -321,6 +331,13 @@ def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict
                markdown_table(["system", "frames", "wall (s)", "fps", "x vid.stab", "peak RSS (MB)"], table, 2),
                ""]
         data[f"{seconds:g}s"] = {"frames": frames, "clip": clip, "systems": rows}
+    if len(args.durations) > 1:
+        keys = [f"{s:g}s" for s in args.durations]
+        table = [[_label(s)] + [data[k]["systems"].get(s, {}).get("peak_rss_mb", float("nan")) for k in keys]
+                 for s in systems if s in data[keys[-1]]["systems"]]
+        md += ["### Peak RSS (MB) by clip length", "",
+               "Streaming: memory should not grow with the length of the video.", "",
+               markdown_table(["system", *keys], table, 0), ""]
     return md, data
 
 
@@ -341,9 +358,38 @@ def evaluate_output(path: str, clip: QualityClip) -> Dict[str, float]:
         raise ValueError(f"{path}: output {tuple(output.shape[-2:])} smaller than the common {out_h}x{out_w}")
     output = center_crop(output[:num], out_h, out_w)
     ground_truth = center_crop(clip.ground_truth[:num], out_h, out_w)
-    metrics = evaluate_video_pair(output, ground_truth, unstable=clip.unstable[:num])
-    metrics["frames"] = num
-    return metrics
+    return quality_metrics(output, ground_truth, clip.unstable[:num])
+
+
+def quality_metrics(output: Tensor, ground_truth: Tensor, unstable: Tensor) -> Dict[str, float]:
+    """The metrics of the table, with the definitions of :func:`stn_stab.metrics.evaluate_video_pair`
+    (cropping: mean over frames, distortion: worst frame), without its slow extras (ResPrev, ITF).
+
+    Args:
+        output: ``(T, 3, h, w)`` stabilised frames, cropped to the common region.
+        ground_truth: ``(T, 3, h, w)`` the same region of the stable frames.
+        unstable: ``(T, 3, H, W)`` the full input frames (for the input -> output homographies).
+    """
+    displacement = feature_displacement(output, ground_truth)
+    scores = stability_score(output, detector="auto")
+    out_homo_in, valid = estimate_homographies(unstable, output, detector="auto")
+    cropping = cropping_ratio_from_homographies(out_homo_in)[valid]
+    distortion = distortion_from_homographies(out_homo_in)[valid]
+    nan = float("nan")
+    return {
+        "frames": output.shape[0],
+        "ssim": float(video_ssim(output, ground_truth)), "mse": float(video_mse(output, ground_truth)),
+        "dx": float(displacement["dx"]), "dy": float(displacement["dy"]),
+        "dx_px": float(displacement["dx_px"]), "dy_px": float(displacement["dy_px"]),
+        "feature_skipped_frames": int(displacement["num_skipped_frames"]),
+        "stability": float(scores["stability"]), "stability_translation": float(scores["translation"]),
+        "stability_rotation": float(scores["rotation"]), "stability_failed": int(scores["num_failed"]),
+        "cropping_ratio": float(cropping.mean()) if cropping.numel() else nan,
+        "cropping_ratio_min": float(cropping.min()) if cropping.numel() else nan,
+        "distortion": float(distortion.min()) if distortion.numel() else nan,
+        "distortion_mean": float(distortion.mean()) if distortion.numel() else nan,
+        "homography_failed": int((~valid).sum()),
+    }
 
 
 def quality(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict]:
@@ -413,11 +459,13 @@ def _label(system: str) -> str:
 
 def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS),
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS), metavar="METHOD",
                         help="our systems to run (default: all of stn_stab.systems.METHODS)")
     parser.add_argument("--clips", nargs="+", default=list(CLIPS), choices=list(CLIPS), help="quality clips")
     parser.add_argument("--durations", nargs="+", type=float, default=[10.0, 60.0],
                         help="speed clip lengths in seconds (10 60)")
+    parser.add_argument("--long-methods", nargs="+", default=None, choices=list(METHODS), metavar="METHOD",
+                        help="our systems on the durations longer than the shortest (default: --methods)")
     parser.add_argument("--speed-size", default="1280x720", help="speed clip size WxH (1280x720)")
     parser.add_argument("--quality-frames", type=int, default=None, help="cap the frames of each quality clip")
     parser.add_argument("--skip-speed", action="store_true")
@@ -449,6 +497,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     peers = [] if args.no_peers else ["vid.stab", "deshake", "opencv-recipe"]
     info = machine_info(args.threads)
     version = subprocess.run([ffmpeg_exe(), "-version"], capture_output=True, text=True).stdout.split("\n")[0]
+    version = version.split(" Copyright")[0]
     md = ["# Video benchmark: stn_stab vs vid.stab, deshake and the OpenCV recipe", "",
           f"Machine: {info['cpu']}, {info['cores']} cores; torch {info['torch']}, OpenCV {info['opencv']}, "
           f"{version}; {info['utc']}.", ""]

@@ -131,7 +131,7 @@ class LocalizationNet(nn.Module):
     parameterization: str
     output_scale: float
 
-    def __init__(self, parameterization: str = "corners", widths: List[int] = [24, 48, 64, 96],  # noqa: B006
+    def __init__(self, parameterization: str = "corners", widths: List[int] = [16, 32, 64, 96],  # noqa: B006
                  hidden: int = 256, output_scale: float = 0.1) -> None:
         super().__init__()
         if parameterization not in PARAMETERIZATIONS:
