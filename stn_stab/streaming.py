@@ -92,5 +92,6 @@ def render_stream(batches: Iterable[Tensor], module: StabilizerModule, correctio
         stop = start + frames.shape[0]
         if stop > corrections.shape[0]:
             raise ValueError(f"the stream has more frames than the plan ({corrections.shape[0]})")
-        yield module.render(frames, corrections[start:stop].to(device=frames.device, dtype=frames.dtype))
+        dtype = frames.dtype if frames.is_floating_point() else torch.float32  # uint8 frames: translate synthesis
+        yield module.render(frames, corrections[start:stop].to(device=frames.device, dtype=dtype))
         start = stop

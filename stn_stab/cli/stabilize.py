@@ -55,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "Kalman R/Q ratio)")
     parser.add_argument("--crop", type=float, default=0.1, help="border crop ratio, both sides together (0.1)")
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1, ... (cpu)")
-    parser.add_argument("--batch-size", type=int, default=32, help="frames decoded per batch (32)")
+    parser.add_argument("--batch-size", type=int, default=8, help="frames decoded per batch (8)")
     parser.add_argument("--refine", type=int, default=1, help="iterative refinement steps of the STN (1)")
     parser.add_argument("--weights", default=None, help="localisation weights (default: the shipped ones)")
     parser.add_argument("--crf", type=int, default=18, help="H.264 quality, 0-51, lower is better (18)")
@@ -307,7 +307,8 @@ def stabilize_file(args: argparse.Namespace) -> dict:
     # pass 1: motion
     pts: List[int] = []
     with _progress(info.num_frames, "1/2 motion", show) as bar:
-        reader = VideoReader(args.input, device=device, batch_size=args.batch_size)
+        # the motion pass needs only luma: let FFmpeg convert to grey (a third of the data of RGB)
+        reader = VideoReader(args.input, device=device, batch_size=args.batch_size, pixel_format="gray")
         motion = estimate_stream(_frames_of(reader, pts), estimator, module.lags(), on_batch=bar.update)
     num_frames = motion.past_homo_cur.shape[0]
     if num_frames < 2:
@@ -343,13 +344,15 @@ def stabilize_file(args: argparse.Namespace) -> dict:
 
         # pass 2: render and encode
         with _progress(num_frames, "2/2 render", show) as bar:
-            reader = VideoReader(args.input, device=device, batch_size=args.batch_size)
+            # whole-pixel translation copies pixels: it can stay in uint8 end to end
+            dtype = torch.uint8 if module.synthesis == "translate" else torch.float32
+            reader = VideoReader(args.input, device=device, batch_size=args.batch_size, dtype=dtype)
             with VideoWriter(args.output, fps=info.fps_fraction if fps == info.fps else fps, width=out_w,
                              height=out_h, crf=args.crf, time_base=info.time_base, rotation=info.rotation or None,
                              audio_from=args.input if info.has_audio else None) as writer:
                 start = 0
                 for rendered in render_stream(_frames_of(reader), module, corrections):
-                    writer.write(rendered.clamp(0, 1).cpu(), pts=pts[start:start + rendered.shape[0]])
+                    writer.write(rendered.cpu(), pts=pts[start:start + rendered.shape[0]])
                     start += rendered.shape[0]
                     bar.update(rendered.shape[0])
         for side in side_files:

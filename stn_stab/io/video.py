@@ -105,12 +105,18 @@ class VideoReader:
         batch_size: int = 16,
         max_frames: Optional[int] = None,
         dtype: torch.dtype = torch.float32,
+        pixel_format: str = "rgb24",
     ) -> None:
         self.batch_size = _check_positive_int("batch_size", batch_size)
         if max_frames is not None:
             _check_positive_int("max_frames", max_frames)
-        if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
-            raise TypeError(f"dtype must be a floating torch.dtype, got {dtype}")
+        if not isinstance(dtype, torch.dtype) or not (dtype.is_floating_point or dtype == torch.uint8):
+            raise TypeError(f"dtype must be a floating torch.dtype or torch.uint8, got {dtype}")
+        if pixel_format not in ("rgb24", "gray"):
+            raise ValueError(f"pixel_format must be 'rgb24' or 'gray', got {pixel_format!r}")
+        # 'gray' lets FFmpeg convert straight to luma: a third of the data, for the motion pass
+        self.pixel_format = pixel_format
+        self.channels = 3 if pixel_format == "rgb24" else 1
         self.path = os.fspath(path)
         self.device = torch.device(device)
         self.max_frames = max_frames
@@ -165,8 +171,10 @@ class VideoReader:
         return int(stamp)
 
     def _to_output(self, frames_u8: torch.Tensor) -> torch.Tensor:
-        """``(N, H, W, 3)`` uint8 -> ``(N, 3, H, W)`` float in ``[0, 1]`` on the target device."""
+        """``(N, H, W, C)`` uint8 -> ``(N, C, H, W)`` float in ``[0, 1]`` (or uint8) on the target device."""
         frames = frames_u8.to(self.device).permute(0, 3, 1, 2)
+        if self.dtype == torch.uint8:
+            return frames.contiguous().clone() if frames.data_ptr() == frames_u8.data_ptr() else frames.contiguous()
         return frames.to(dtype=self.dtype, memory_format=torch.contiguous_format).div_(255.0)
 
     def _batches(self) -> Iterator[FrameBatch]:
@@ -178,15 +186,15 @@ class VideoReader:
             limit = self.max_frames if self.max_frames is not None else math.inf
             # One reusable buffer: the float conversion in _to_output copies, so a yielded batch never
             # aliases it.
-            buffer = torch.empty((self.batch_size, height, width, 3), dtype=torch.uint8)
+            buffer = torch.empty((self.batch_size, height, width, self.channels), dtype=torch.uint8)
             pts: List[int] = []
             first_index = 0
             index = 0
             previous: Optional[int] = None
             for frame in self._decoded_frames(container, stream):
                 # Frames are rescaled to the first frame's size should the resolution change mid-stream.
-                array = frame.to_ndarray(format="rgb24", width=width, height=height)
-                buffer[len(pts)].copy_(torch.from_numpy(array))
+                array = frame.to_ndarray(format=self.pixel_format, width=width, height=height)
+                buffer[len(pts)].copy_(torch.from_numpy(array).reshape(height, width, self.channels))
                 previous = self._frame_pts(frame, previous, index)
                 pts.append(previous)
                 index += 1

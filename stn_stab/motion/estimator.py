@@ -42,7 +42,7 @@ class MotionEstimator(nn.Module):
     Args:
         localization: the localisation network (:meth:`pretrained` loads the shipped one).
         refine_iterations: network refinement steps per pair (see :func:`estimate_prepared`).
-        batch_size: frame pairs per pass.
+        batch_size: frame pairs per pass (16: the Gauss-Newton refinement is fastest on small batches).
         lk_iterations: Gauss-Newton steps at 160x120.
         lk_coarse_iterations: Gauss-Newton steps at 80x60 before those.
     """
@@ -52,8 +52,8 @@ class MotionEstimator(nn.Module):
     lk_iterations: int
     lk_coarse_iterations: int
 
-    def __init__(self, localization: LocalizationNet, refine_iterations: int = 0, batch_size: int = 32,
-                 lk_iterations: int = 2, lk_coarse_iterations: int = 3) -> None:
+    def __init__(self, localization: LocalizationNet, refine_iterations: int = 0, batch_size: int = 16,
+                 lk_iterations: int = 1, lk_coarse_iterations: int = 3) -> None:
         super().__init__()
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -67,8 +67,8 @@ class MotionEstimator(nn.Module):
         self.lk_coarse_iterations = lk_coarse_iterations
 
     @classmethod
-    def pretrained(cls, refine_iterations: int = 0, batch_size: int = 32, weights: Optional[str] = None,
-                   lk_iterations: int = 2, lk_coarse_iterations: int = 3) -> "MotionEstimator":
+    def pretrained(cls, refine_iterations: int = 0, batch_size: int = 16, weights: Optional[str] = None,
+                   lk_iterations: int = 1, lk_coarse_iterations: int = 3) -> "MotionEstimator":
         """The estimator with the weights shipped inside the package (no download)."""
         return cls(load_localization(weights), refine_iterations, batch_size, lk_iterations, lk_coarse_iterations)
 

@@ -110,7 +110,7 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
 
 
 def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor,
-                        iterations: int = 3, coarse_iterations: int = 3, huber: float = 0.5,
+                        iterations: int = 1, coarse_iterations: int = 3, huber: float = 0.5,
                         damping: float = 1e-3, margin: int = 4, max_shift: float = 0.1) -> Tensor:
     """Refine ``ref_homo_cur_norm`` ``(B, 3, 3)`` by Gauss-Newton on the photometric error, coarse to fine.
 
@@ -159,7 +159,7 @@ class LucasKanadeRefiner(nn.Module):
     coarse_iterations: int
     huber: float
 
-    def __init__(self, iterations: int = 3, coarse_iterations: int = 3, huber: float = 0.5) -> None:
+    def __init__(self, iterations: int = 1, coarse_iterations: int = 3, huber: float = 0.5) -> None:
         super().__init__()
         if iterations < 0 or coarse_iterations < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations}, {coarse_iterations}")

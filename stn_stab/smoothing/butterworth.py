@@ -2,7 +2,6 @@
 
 from typing import Optional, Tuple
 
-import scipy.signal
 import torch
 from torch import Tensor, nn
 
@@ -26,6 +25,8 @@ def butterworth_coefficients(order: int, cutoff_hz: float, fps: float = DEFAULT_
     Raises:
         ValueError: if ``order < 1``, or the cut-off is not positive or not below Nyquist.
     """
+    import scipy.signal  # lazy: importing scipy.signal costs ~0.8 s at start-up
+
     if not isinstance(order, int) or isinstance(order, bool):
         raise TypeError(f"order must be an int, got {type(order).__name__}")
     if order < 1:
