@@ -189,7 +189,10 @@ def make_quality_clip(name: str, workdir: str, seed: int, max_frames: Optional[i
 # --------------------------------------------------------------------------------------------- systems
 
 def ours_command(method: str, inp: str, out: str) -> List[str]:
-    return [sys.executable, "-m", "stn_stab", "stabilize", inp, "-o", out, "--method", method, "--quiet"]
+    # "method:filter:level" runs a *-filter method with another filter / level
+    name, *variant = method.split(":")
+    extra = ["--filter", variant[0]] + (["--level", variant[1]] if len(variant) > 1 else []) if variant else []
+    return [sys.executable, "-m", "stn_stab", "stabilize", inp, "-o", out, "--method", name, "--quiet"] + extra
 
 
 def ffmpeg_command(inp: str, out: Optional[str], vf: str, threads: int) -> List[str]:
@@ -459,7 +462,7 @@ def _label(system: str) -> str:
 
 def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS), metavar="METHOD",
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), metavar="METHOD",
                         help="our systems to run (default: all of stn_stab.systems.METHODS)")
     parser.add_argument("--clips", nargs="+", default=list(CLIPS), choices=list(CLIPS), help="quality clips")
     parser.add_argument("--durations", nargs="+", type=float, default=[10.0, 60.0],

@@ -23,7 +23,7 @@ FILTERS: List[str] = ["butterworth", "gaussian", "kalman", "fft", "moving_averag
 #: the system the CLI uses when no --method is given (chosen by measurement: docs/benchmarks.md)
 DEFAULT_METHOD = "similarity-filter"
 DEFAULT_FILTER = "gaussian"
-DEFAULT_LEVEL = 30.0
+DEFAULT_LEVEL = 20.0
 
 
 def default_level(method: str, filter_name: str) -> float:
