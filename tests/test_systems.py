@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathSmoothingPlanner
-from stn_stab.smoothing import Butterworth, Gaussian, Kalman
+from stn_stab.smoothing import Butterworth, Kalman
 from stn_stab.systems import DEFAULT_LEVEL, DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer, default_level
 
 from .test_stabilizer import H, W, tiny_estimator, video
@@ -51,7 +51,7 @@ class TestBuildStabilizer:
         assert default_level("homography-filter", "butterworth") == 60.0
         assert default_level("translation-filter", "kalman") == 50.0
         default = build_stabilizer(DEFAULT_METHOD, estimator=est).planner.smoother
-        assert isinstance(default, Gaussian) and default.sigma == DEFAULT_LEVEL
+        assert isinstance(default, Butterworth) and default.cutoff == DEFAULT_LEVEL  # Table 7.3
 
     def test_level_and_fps(self):
         smoother = build_stabilizer("translation-filter", "butterworth", 30.0, fps=60.0,
