@@ -346,7 +346,9 @@ def stabilize_file(args: argparse.Namespace) -> dict:
         with _progress(num_frames, "2/2 render", show) as bar:
             # whole-pixel translation copies pixels: it can stay in uint8 end to end
             dtype = torch.uint8 if module.synthesis == "translate" else torch.float32
-            reader = VideoReader(args.input, device=device, batch_size=args.batch_size, dtype=dtype)
+            # a float warp batch holds frames, sampling grid and output at once: half the batch bounds memory
+            render_batch = args.batch_size if dtype == torch.uint8 else max(1, args.batch_size // 2)
+            reader = VideoReader(args.input, device=device, batch_size=render_batch, dtype=dtype)
             with VideoWriter(args.output, fps=info.fps_fraction if fps == info.fps else fps, width=out_w,
                              height=out_h, crf=args.crf, time_base=info.time_base, rotation=info.rotation or None,
                              audio_from=args.input if info.has_audio else None) as writer:

@@ -46,8 +46,9 @@ def full_run(full_mp4, tmp_path_factory, helpers):
     """One run on the VFR + audio + rotation clip, with JSON transforms and a plot."""
     folder = tmp_path_factory.mktemp("full_run")
     output, transforms, plot = (str(folder / name) for name in ("out.mp4", "transforms.json", "path.png"))
-    result = helpers.run_stabilize(full_mp4.path, output, "--transforms", transforms, "--plot", plot,
-                                   quiet=False)
+    # a warp system, so that frames can be checked against the written sub-pixel corrections
+    result = helpers.run_stabilize(full_mp4.path, output, "--method", "similarity-filter", "--filter", "gaussian",
+                                   "--level", "20", "--transforms", transforms, "--plot", plot, quiet=False)
     result.output, result.transforms, result.plot = output, transforms, plot
     return result
 

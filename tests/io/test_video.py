@@ -224,7 +224,7 @@ class TestVideoReader:
         with pytest.raises(ValueError):
             VideoReader(square_mp4.path, max_frames=0)
         with pytest.raises(TypeError):
-            VideoReader(square_mp4.path, dtype=torch.uint8)
+            VideoReader(square_mp4.path, dtype=torch.int32)
         with pytest.raises(VideoNotFoundError):
             VideoReader(str(tmp_path / "nope.mp4"))
         with pytest.raises(NotAVideoError):
@@ -504,3 +504,17 @@ class TestVideoWriter:
         with pytest.raises(VideoNotFoundError):
             VideoWriter(out, 25, 64, 48, audio_from=str(tmp_path / "no_audio_source.mp4"))
         assert os.listdir(tmp_path) == []  # failed constructors leave nothing behind
+
+
+class TestReaderFormats:
+    def test_gray_and_uint8(self, square_mp4):
+        grey = next(iter(VideoReader(square_mp4.path, batch_size=4, pixel_format="gray")))
+        rgb = next(iter(VideoReader(square_mp4.path, batch_size=4)))
+        raw = next(iter(VideoReader(square_mp4.path, batch_size=4, dtype=torch.uint8)))
+        assert grey.frames.shape[1] == 1 and rgb.frames.shape[1] == 3
+        assert raw.frames.dtype == torch.uint8 and raw.frames.shape == rgb.frames.shape
+        assert torch.allclose(raw.frames.float() / 255.0, rgb.frames, atol=1e-6)
+        luma = (rgb.frames * torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)).sum(1, keepdim=True)
+        assert (grey.frames - luma).abs().mean() < 0.03  # FFmpeg's own luma (limited range rounding)
+        with pytest.raises(ValueError):
+            VideoReader(square_mp4.path, pixel_format="yuv420p")
