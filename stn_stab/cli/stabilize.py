@@ -25,6 +25,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from stn_stab.io import AtomicOutputFile, VideoError, VideoReader, VideoWriter, check_output_path, probe_video
+from stn_stab.io.prefetch import prefetch
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
 from stn_stab.stabilizer import StabilizerModule, describe
@@ -260,7 +261,8 @@ def write_plot(path: str, raw_path: Tensor, smooth_path: Tensor, time_s: List[fl
 
 
 def _frames_of(reader: VideoReader, pts: Optional[List[int]] = None) -> Iterator[Tensor]:
-    for batch in reader:
+    # decode the next batch in a thread while this one is estimated / rendered / encoded
+    for batch in prefetch(reader, depth=2):
         if pts is not None:
             pts.extend(batch.pts)
         yield batch.frames
