@@ -37,8 +37,7 @@ class TestPrefetch:
 
         def source():
             try:
-                for i in range(1000):
-                    yield i
+                yield from range(1000)
             finally:
                 closed.set()
 
