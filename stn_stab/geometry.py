@@ -150,6 +150,30 @@ def normalized_to_pixel(dst_homo_src_norm: Tensor, height: int, width: int) -> T
     return denormalize_homography(dst_homo_src_norm, size, size)
 
 
+def axis_affine(sx: float, tx: float, sy: float, ty: float, like: Tensor) -> Tensor:
+    """``[[sx, 0, tx], [0, sy, ty], [0, 0, 1]]`` in the dtype and on the device of ``like`` (scriptable)."""
+    # fill_ keeps the Python float's double precision: under TorchScript, item assignment and
+    # torch.tensor(list) go through float32, which would cost float64 paths 1e-9 relative error
+    m = torch.eye(3, dtype=like.dtype, device=like.device)
+    m[0, 0].fill_(sx)
+    m[0, 2].fill_(tx)
+    m[1, 1].fill_(sy)
+    m[1, 2].fill_(ty)
+    return m
+
+
+def pixel_from_normalized_matrix(height: int, width: int, like: Tensor) -> Tensor:
+    """``(3, 3)`` matrix taking normalised coordinates (``align_corners=True``) to pixel coordinates."""
+    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    return axis_affine(cx, cx, cy, cy, like)
+
+
+def normalized_from_pixel_matrix(height: int, width: int, like: Tensor) -> Tensor:
+    """``(3, 3)`` inverse of :func:`pixel_from_normalized_matrix`."""
+    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    return axis_affine(1.0 / cx, -1.0, 1.0 / cy, -1.0, like)
+
+
 def compose(a_homo_b: Tensor, b_homo_c: Tensor) -> Tensor:
     """``a_homo_c = a_homo_b @ b_homo_c`` (broadcasting over leading dimensions)."""
     return a_homo_b @ b_homo_c

@@ -8,7 +8,12 @@ import torch.nn.functional as F
 from kornia.geometry.transform import warp_perspective
 from torch import Tensor, nn
 
-from stn_stab.geometry import normalized_corners
+from stn_stab.geometry import (
+    axis_affine,
+    normalized_corners,
+    normalized_from_pixel_matrix,
+    pixel_from_normalized_matrix,
+)
 
 NET_HEIGHT = 120
 NET_WIDTH = 160
@@ -79,25 +84,16 @@ def crop_normalized_to_frame_pixels(ref_homo_cur_norm: Tensor, height: int, widt
     # crop pixel = s * (net pixel + 0.5) - 0.5 with s = box / net size.
     sx = box_w / float(net_width)
     sy = box_h / float(net_height)
-    pix_from_norm = torch.zeros(3, 3, dtype=ref_homo_cur_norm.dtype, device=ref_homo_cur_norm.device)
-    pix_from_norm[0, 0] = sx * (net_width - 1) / 2.0
-    pix_from_norm[0, 2] = left + sx * net_width / 2.0 - 0.5
-    pix_from_norm[1, 1] = sy * (net_height - 1) / 2.0
-    pix_from_norm[1, 2] = top + sy * net_height / 2.0 - 0.5
-    pix_from_norm[2, 2] = 1.0
+    pix_from_norm = axis_affine(sx * (net_width - 1) / 2.0, left + sx * net_width / 2.0 - 0.5,
+                                sy * (net_height - 1) / 2.0, top + sy * net_height / 2.0 - 0.5, ref_homo_cur_norm)
     norm_from_pix = torch.linalg.inv(pix_from_norm)
     return pix_from_norm @ ref_homo_cur_norm @ norm_from_pix
 
 
 def _norm_to_net_pixels(homo_norm: Tensor) -> Tensor:
     """Normalised -> 160x120 network-pixel coordinates."""
-    pix_from_norm = torch.zeros(3, 3, dtype=homo_norm.dtype, device=homo_norm.device)
-    pix_from_norm[0, 0] = (160 - 1) / 2.0
-    pix_from_norm[0, 2] = (160 - 1) / 2.0
-    pix_from_norm[1, 1] = (120 - 1) / 2.0
-    pix_from_norm[1, 2] = (120 - 1) / 2.0
-    pix_from_norm[2, 2] = 1.0
-    return pix_from_norm @ homo_norm @ torch.linalg.inv(pix_from_norm)
+    return pixel_from_normalized_matrix(120, 160, homo_norm) @ homo_norm @ normalized_from_pixel_matrix(
+        120, 160, homo_norm)
 
 
 def _conv_block(in_ch: int, out_ch: int, stride: int, kernel: int = 3) -> nn.Sequential:

@@ -13,15 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-
-def _pix_from_norm(height: int, width: int, like: Tensor) -> Tensor:
-    m = torch.zeros(3, 3, dtype=like.dtype, device=like.device)
-    m[0, 0] = (width - 1) / 2.0
-    m[0, 2] = (width - 1) / 2.0
-    m[1, 1] = (height - 1) / 2.0
-    m[1, 2] = (height - 1) / 2.0
-    m[2, 2] = 1.0
-    return m
+from stn_stab.geometry import normalized_from_pixel_matrix, pixel_from_normalized_matrix
 
 
 def _smooth(images: Tensor) -> Tensor:
@@ -71,8 +63,8 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
     inner = inner.reshape(1, -1)
     target = ref.reshape(ref.shape[0], -1)
     # G = cur_homo_ref maps ref pixels into cur; the warped cur is cur(G x)
-    pix_from_norm = _pix_from_norm(height, width, ref)
-    norm_from_pix = torch.linalg.inv(pix_from_norm)
+    pix_from_norm = pixel_from_normalized_matrix(height, width, ref)
+    norm_from_pix = normalized_from_pixel_matrix(height, width, ref)
     cur_homo_ref = torch.linalg.inv(pix_from_norm @ ref_homo_cur_norm @ norm_from_pix)
     cur_homo_ref = cur_homo_ref / cur_homo_ref[:, 2:3, 2:3]
     eye8 = torch.eye(8, dtype=dtype, device=device)

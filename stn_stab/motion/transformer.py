@@ -8,7 +8,6 @@ from torch import Tensor, nn
 
 from stn_stab.motion.localization import (
     LocalizationNet,
-    _norm_to_net_pixels,  # noqa: F401  (re-exported for older imports)
     crop_normalized_to_frame_pixels,
     prepare_frames,
 )

@@ -9,6 +9,8 @@ from typing import List
 import torch
 from torch import Tensor
 
+from stn_stab.geometry import normalized_from_pixel_matrix, pixel_from_normalized_matrix
+
 PATH_MODELS: List[str] = ["translation", "similarity", "homography"]
 
 
@@ -32,24 +34,9 @@ def accumulate_path(prev_homo_cur: Tensor) -> Tensor:
     return torch.stack(out, dim=0)
 
 
-def _axis_affine(sx: float, tx: float, sy: float, ty: float, like: Tensor) -> Tensor:
-    """``[[sx, 0, tx], [0, sy, ty], [0, 0, 1]]`` in the dtype and on the device of ``like``."""
-    # fill_ keeps the Python float's double precision: under TorchScript, item assignment and
-    # torch.tensor(list) go through float32, which would cost float64 paths 1e-9 relative error
-    m = torch.eye(3, dtype=like.dtype, device=like.device)
-    m[0, 0].fill_(sx)
-    m[0, 2].fill_(tx)
-    m[1, 1].fill_(sy)
-    m[1, 2].fill_(ty)
-    return m
-
-
 def _centre_matrices(height: int, width: int, like: Tensor) -> List[Tensor]:
     # normalised coordinates about the centre, unit = half the image's width (x) or height (y)
-    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
-    norm_from_pix = _axis_affine(1.0 / cx, -1.0, 1.0 / cy, -1.0, like)
-    pix_from_norm = _axis_affine(cx, cx, cy, cy, like)
-    return [norm_from_pix, pix_from_norm]
+    return [normalized_from_pixel_matrix(height, width, like), pixel_from_normalized_matrix(height, width, like)]
 
 
 def path_from_homographies(first_homo_cur: Tensor, model: str, height: int, width: int) -> Tensor:

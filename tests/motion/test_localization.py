@@ -6,13 +6,13 @@ from stn_stab.motion.localization import (
     NET_HEIGHT,
     NET_WIDTH,
     LocalizationNet,
+    _norm_to_net_pixels,
     center_crop_box,
     crop_normalized_to_frame_pixels,
     homography_to_raw,
     prepare_frames,
     raw_to_homography,
 )
-from stn_stab.motion.transformer import _norm_to_net_pixels
 
 
 def _random_homo_norm(batch: int, scale: float = 0.05, seed: int = 0) -> torch.Tensor:
