@@ -1,56 +1,107 @@
-"""``python -m stn_stab export -o stabilizer.pt``: a TorchScript stabiliser for other applications.
+"""``python -m stn_stab export -o stabilizer.pt``: a stabiliser for other applications, loadable with torch alone.
 
-The file holds the whole graph (localisation net, planner, smoother, synthesis) and its weights; loading
-it needs only ``torch``: ``torch.jit.load("stabilizer.pt")(video)`` with ``video`` a float ``(T, 3, H, W)``
-tensor in [0, 1] returns the stabilised ``(T, 3, H', W')``.
+The file holds the whole graph (localisation net, planner, smoother, synthesis) and its weights.
+
+- ``.pt`` (TorchScript, the default): ``torch.jit.load("stabilizer.pt")(video)`` with ``video`` a float
+  ``(T, 3, H, W)`` tensor in [0, 1] of any length and size returns the stabilised ``(T, 3, H', W')``.
+- ``.pt2`` (``torch.export``): ``torch.export.load("stabilizer.pt2").module()(video)``. The program is
+  specialised to the clip shape given at export (``--frames``, ``--size``): the planners loop over frames in
+  Python, so ``T``, ``H`` and ``W`` become constants of the graph. Feed it windows of that shape.
 """
 
 import argparse
 import os
 import sys
-from typing import List, Optional
+from typing import List, Optional, Tuple
 
 import torch
 
 from stn_stab.motion.estimator import MotionEstimator
+from stn_stab.stabilizer import StabilizerModule
 from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("-o", "--output", required=True, help="output file, e.g. stabilizer.pt")
+    parser.add_argument("-o", "--output", required=True,
+                        help="output file: .pt for TorchScript, .pt2 for a torch.export program")
     parser.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS))
     parser.add_argument("--filter", dest="filter_name", default=None, choices=FILTERS)
     parser.add_argument("--level", type=float, default=None)
     parser.add_argument("--fps", type=float, default=30.0, help="frame rate the filter cut-offs assume (30)")
     parser.add_argument("--crop", type=float, default=0.1)
-    parser.add_argument("--refine", type=int, default=1)
+    parser.add_argument("--refine", type=int, default=0, help="network refinement steps (0, as `stabilize`)")
     parser.add_argument("--weights", default=None)
+    parser.add_argument("--frames", type=int, default=60, help=".pt2 only: clip length T it accepts (60)")
+    parser.add_argument("--size", default="640x360", help=".pt2 only: frame size WxH it accepts (640x360)")
 
 
 def export_scripted(path: str, method: str = DEFAULT_METHOD, filter_name: Optional[str] = None,
                     level: Optional[float] = None, fps: float = 30.0, crop_ratio: float = 0.1,
-                    refine_iterations: int = 1, weights: Optional[str] = None) -> torch.jit.ScriptModule:
+                    refine_iterations: int = 0, weights: Optional[str] = None) -> torch.jit.ScriptModule:
     """Script the named stabiliser and save it to ``path`` (atomically). Returns the scripted module."""
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):  # before the weights are loaded and the graph compiled
-        raise FileNotFoundError(f"output folder does not exist: {folder}")
-    estimator = MotionEstimator.pretrained(refine_iterations=refine_iterations, weights=weights)
-    module = build_stabilizer(method, filter_name, level, fps=fps, estimator=estimator, crop_ratio=crop_ratio)
-    scripted = torch.jit.script(module.eval())
+    module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights)
+    scripted = torch.jit.script(module)
     tmp = path + ".tmp"
     scripted.save(tmp)
     os.replace(tmp, path)
     return scripted
 
 
+def export_program(path: str, num_frames: int, height: int, width: int, method: str = DEFAULT_METHOD,
+                   filter_name: Optional[str] = None, level: Optional[float] = None, fps: float = 30.0,
+                   crop_ratio: float = 0.1, refine_iterations: int = 0,
+                   weights: Optional[str] = None) -> torch.export.ExportedProgram:
+    """``torch.export`` the named stabiliser for clips ``(num_frames, 3, height, width)``; save it to ``path``.
+
+    Returns:
+        The exported program; ``program.module()(video)`` runs it.
+    """
+    if num_frames < 2:
+        raise ValueError(f"--frames must be >= 2, got {num_frames}")
+    if height < 2 or width < 2:
+        raise ValueError(f"--size must be at least 2x2, got {width}x{height}")
+    module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights)
+    example = torch.rand(num_frames, 3, height, width, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        program = torch.export.export(module, (example,), strict=False)
+    tmp = path + ".tmp"
+    torch.export.save(program, tmp)
+    os.replace(tmp, path)
+    return program
+
+
+def _build(path: str, method: str, filter_name: Optional[str], level: Optional[float], fps: float,
+           crop_ratio: float, refine_iterations: int, weights: Optional[str]) -> StabilizerModule:
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):  # before the weights are loaded and the graph compiled
+        raise FileNotFoundError(f"output folder does not exist: {folder}")
+    estimator = MotionEstimator.pretrained(refine_iterations=refine_iterations, weights=weights)
+    module = build_stabilizer(method, filter_name, level, fps=fps, estimator=estimator, crop_ratio=crop_ratio)
+    return module.eval()
+
+
+def parse_size(text: str) -> Tuple[int, int]:
+    """``"WxH"`` -> ``(height, width)``."""
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() for p in parts):
+        raise ValueError(f"--size must look like 640x360, got {text!r}")
+    return int(parts[1]), int(parts[0])
+
+
 def run(args: argparse.Namespace) -> int:
+    options = (args.method, args.filter_name, args.level, args.fps, args.crop, args.refine, args.weights)
     try:
-        export_scripted(args.output, args.method, args.filter_name, args.level, args.fps, args.crop, args.refine,
-                        args.weights)
+        if args.output.lower().endswith(".pt2"):
+            height, width = parse_size(args.size)
+            export_program(args.output, args.frames, height, width, *options)
+            print(f"{args.output}: torch.export program ({args.method}) for ({args.frames}, 3, {height}, {width}) "
+                  "clips; load with torch.export.load(...).module()")
+        else:
+            export_scripted(args.output, *options)
+            print(f"{args.output}: TorchScript stabiliser ({args.method}); load with torch.jit.load")
     except (ValueError, FileNotFoundError, OSError) as err:
         print(f"stn-stab: error: {err}", file=sys.stderr)
         return 2
-    print(f"{args.output}: TorchScript stabiliser ({args.method}); load with torch.jit.load")
     return 0
 
 

@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--crop", type=float, default=0.1, help="border crop ratio, both sides together (0.1)")
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1, ... (cpu)")
     parser.add_argument("--batch-size", type=int, default=8, help="frames decoded per batch (8)")
-    parser.add_argument("--refine", type=int, default=1, help="iterative refinement steps of the STN (1)")
+    parser.add_argument("--refine", type=int, default=0, help="network refinement steps per pair (0: measured no gain)")
     parser.add_argument("--weights", default=None, help="localisation weights (default: the shipped ones)")
     parser.add_argument("--crf", type=int, default=18, help="H.264 quality, 0-51, lower is better (18)")
     parser.add_argument("--transforms", default=None, help="write per-frame transforms to this .json or .csv")

@@ -105,21 +105,34 @@ class MotionEstimator(nn.Module):
         """
         _check_frames(frames)
         num, height, width = frames.shape[0], frames.shape[-2], frames.shape[-1]
-        prepared = self.prepare(frames)
-        lag_t = torch.tensor(lags, dtype=torch.long, device=frames.device)
-        if lag_t.numel() == 0 or bool((lag_t < 1).any()):
+        if len(lags) == 0:
             raise ValueError(f"lags must be a non-empty list of positive integers, got {lags}")
-        cur_idx = torch.arange(num, device=frames.device)[:, None].expand(num, lag_t.numel())
-        ref_idx = cur_idx - lag_t[None, :]
-        valid = ref_idx >= 0
-        pairs_cur = cur_idx[valid]
-        pairs_ref = ref_idx[valid]
+        for lag in lags:
+            if lag < 1:
+                raise ValueError(f"lags must be a non-empty list of positive integers, got {lags}")
+        prepared = self.prepare(frames)
+        # pairs are gathered by slicing, lag by lag: shapes then follow from T alone (no boolean-mask
+        # indexing), which keeps the graph exportable with torch.export
+        refs: List[Tensor] = []
+        curs: List[Tensor] = []
+        counts: List[int] = []
+        for lag in lags:
+            count = max(num - lag, 0)
+            counts.append(count)
+            refs.append(prepared[:count])
+            curs.append(prepared[num - count:])
+        homo = self.to_pixels(self.estimate_pairs(torch.cat(refs, 0), torch.cat(curs, 0)), height, width)
         eye = torch.eye(3, dtype=frames.dtype, device=frames.device)
-        result = eye.expand(num, lag_t.numel(), 3, 3).clone()
-        if pairs_cur.numel() > 0:
-            homo = self.estimate_pairs(prepared[pairs_ref], prepared[pairs_cur])
-            result[valid] = self.to_pixels(homo, height, width)
-        return result, valid
+        columns: List[Tensor] = []
+        masks: List[Tensor] = []
+        start = 0
+        for i, lag in enumerate(lags):
+            count = counts[i]
+            missing = num - count
+            columns.append(torch.cat([eye.expand(missing, 3, 3), homo[start:start + count]], 0))
+            masks.append(torch.arange(num, device=frames.device) >= lag)
+            start += count
+        return torch.stack(columns, 1), torch.stack(masks, 1)
 
     def forward(self, frames: Tensor) -> Tensor:
         """Frame-to-frame homographies ``prev_homo_cur`` ``(T - 1, 3, 3)`` for frames ``(T, 3, H, W)``."""

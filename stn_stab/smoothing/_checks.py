@@ -5,6 +5,8 @@ import math
 import torch
 from torch import Tensor
 
+from stn_stab.checks import check_finite
+
 
 def check_trajectory(path: Tensor) -> None:
     """Check that ``path`` is a finite float32/float64 camera trajectory of shape ``(B, T, P)``.
@@ -25,8 +27,7 @@ def check_trajectory(path: Tensor) -> None:
         raise ValueError(f"path must have shape (B, T, P), got {path.dim()} dimensions")
     if path.shape[1] < 1:
         raise ValueError(f"path must hold at least one frame (T >= 1), got T = {path.shape[1]}")
-    if not bool(torch.isfinite(path).all()):
-        raise ValueError("path holds NaN or infinite values")
+    check_finite(path, "path holds NaN or infinite values")
 
 
 def check_window(window: int, name: str = "window") -> None:

@@ -22,7 +22,8 @@ from stn_stab.smoothing._padding import pad_odd
 IMPULSE_RESPONSE_RTOL: float = 1e-13
 
 
-def _coefficients(coefficients: Tensor, name: str) -> List[float]:
+def coefficient_values(coefficients: Tensor, name: str) -> List[float]:
+    """The filter coefficients ``(N,)`` as Python floats, checked non-empty and finite."""
     if coefficients.dim() != 1 or coefficients.shape[0] < 1:
         raise ValueError(f"{name} must be a non-empty 1-D tensor, got shape {coefficients.shape}")
     values: List[float] = coefficients.detach().to(device="cpu", dtype=torch.float64).tolist()
@@ -39,6 +40,8 @@ def _float64_tensor(values: List[float]) -> Tensor:
     (twice) converted residuals restores double precision. In eager mode the residuals are exactly 0.
     """
     result = torch.tensor(values, dtype=torch.float64)
+    if not torch.jit.is_scripting():
+        return result
     for _ in range(2):
         converted: List[float] = result.tolist()
         residual = [values[i] - converted[i] for i in range(len(values))]
@@ -52,15 +55,22 @@ def iir_dc_gain(b: Tensor, a: Tensor) -> float:
     Raises:
         ValueError: if ``sum(a) == 0`` (a pole at z = 1: no steady state exists).
     """
-    bl = _coefficients(b, "b")
-    al = _coefficients(a, "a")
+    return iir_dc_gain_of(coefficient_values(b, "b"), coefficient_values(a, "a"))
+
+
+def iir_dc_gain_of(b: List[float], a: List[float]) -> float:
+    """:func:`iir_dc_gain` of coefficients given as Python floats (checked by the caller).
+
+    Modules keep their coefficients as floats too, so the gain needs no tensor values: ``torch.export``
+    can trace it.
+    """
     den = 0.0
-    for value in al:
+    for value in a:
         den += value
     if den == 0.0:
         raise ValueError("sum(a) is 0: the filter has a pole at z = 1 and no steady state")
     num = 0.0
-    for value in bl:
+    for value in b:
         num += value
     return num / den
 
@@ -81,8 +91,12 @@ def iir_impulse_response(b: Tensor, a: Tensor, length: int, rtol: float = IMPULS
     Raises:
         ValueError: for empty/non-finite coefficients, ``a[0] == 0``, or an unstable (overflowing) filter.
     """
-    bl = _coefficients(b, "b")
-    al = _coefficients(a, "a")
+    return iir_impulse_response_of(coefficient_values(b, "b"), coefficient_values(a, "a"), length, rtol)
+
+
+def iir_impulse_response_of(bl: List[float], al: List[float], length: int,
+                            rtol: float = IMPULSE_RESPONSE_RTOL) -> Tensor:
+    """:func:`iir_impulse_response` of finite, non-empty coefficients given as Python floats."""
     a0 = al[0]
     if a0 == 0.0:
         raise ValueError("a[0] must be non-zero")

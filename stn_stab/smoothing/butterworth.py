@@ -1,13 +1,19 @@
 """Butterworth low-pass filtering of a camera trajectory (thesis Ch. 2.6.1 and 7)."""
 
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import torch
 from torch import Tensor, nn
 
 from stn_stab.smoothing._checks import check_trajectory
 from stn_stab.smoothing._convolve import path_to_rows, rows_to_path
-from stn_stab.smoothing._iir import filtfilt_steady, iir_dc_gain, iir_impulse_response, lfilter_steady
+from stn_stab.smoothing._iir import (
+    coefficient_values,
+    filtfilt_steady,
+    iir_dc_gain_of,
+    iir_impulse_response_of,
+    lfilter_steady,
+)
 from stn_stab.smoothing.units import DEFAULT_FPS, hz_to_normalized, level_to_hz
 
 
@@ -65,19 +71,27 @@ def butterworth(
         ValueError: if ``path`` is not ``(B, T, P)`` or not finite, ``padlen < 0``, or ``b/a`` is invalid
             (empty, non-finite, ``a[0] == 0``, a pole at z = 1, or unstable).
     """
+    return butterworth_of(path, coefficient_values(b, "b"), coefficient_values(a, "a"), zero_phase, padlen)
+
+
+def butterworth_of(
+    path: Tensor, b: List[float], a: List[float], zero_phase: bool = True, padlen: Optional[int] = None
+) -> Tensor:
+    """:func:`butterworth` with the coefficients as Python floats (what :class:`Butterworth` stores, so that
+    ``torch.export`` never needs the values of a tensor)."""
     check_trajectory(path)
     batch, frames, params = path.shape
-    dc_gain = iir_dc_gain(b, a)
+    dc_gain = iir_dc_gain_of(b, a)
     rows = path_to_rows(path)
     if zero_phase:
-        extension = 3 * max(a.shape[0], b.shape[0]) if padlen is None else padlen
+        extension = 3 * max(len(a), len(b)) if padlen is None else padlen
         if extension < 0:
             raise ValueError(f"padlen must be >= 0, got {extension}")
         extension = min(extension, frames - 1)
-        impulse_response = iir_impulse_response(b, a, frames + 2 * extension)
+        impulse_response = iir_impulse_response_of(b, a, frames + 2 * extension)
         filtered = filtfilt_steady(rows, impulse_response, dc_gain, extension)
     else:
-        impulse_response = iir_impulse_response(b, a, frames)
+        impulse_response = iir_impulse_response_of(b, a, frames)
         filtered = lfilter_steady(rows, impulse_response, dc_gain)
     return rows_to_path(filtered, batch, params)
 
@@ -118,6 +132,8 @@ class Butterworth(nn.Module):
         b, a = butterworth_coefficients(order, self.cutoff_hz, self.fps)
         self.register_buffer("b", b)
         self.register_buffer("a", a)
+        self.b_values: List[float] = b.tolist()
+        self.a_values: List[float] = a.tolist()
 
     def extra_repr(self) -> str:
         return (
@@ -126,4 +142,4 @@ class Butterworth(nn.Module):
         )
 
     def forward(self, path: Tensor) -> Tensor:
-        return butterworth(path, self.b, self.a, self.zero_phase)
+        return butterworth_of(path, self.b_values, self.a_values, self.zero_phase)

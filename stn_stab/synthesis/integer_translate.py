@@ -7,6 +7,8 @@ from typing import List
 import torch
 from torch import Tensor, nn
 
+from stn_stab.checks import check_finite
+
 
 def integer_translate(frames: Tensor, shift: Tensor) -> Tensor:
     r"""Move each frame by a whole number of pixels, padding with zeros and cropping the opposite side.
@@ -48,11 +50,14 @@ def integer_translate(frames: Tensor, shift: Tensor) -> Tensor:
     if shift.shape[0] != frames.shape[0]:
         raise ValueError(f"batch sizes differ: frames has {frames.shape[0]}, shift has {shift.shape[0]}")
     if shift.is_floating_point():
-        if not bool(torch.isfinite(shift).all()):
-            raise ValueError("shift contains NaN or inf")
+        check_finite(shift, "shift contains NaN or inf")
         # beyond the frame size the output is all zeros anyway; clamping keeps huge floats within int64
         bound = max(frames.shape[-2], frames.shape[-1])
         shift = torch.clamp(torch.round(shift), -bound, bound)
+    if not torch.jit.is_scripting():
+        if torch.compiler.is_exporting():
+            # torch.export cannot slice by values read from a tensor: gather instead (same result)
+            return _translate_by_gather(frames, shift.to(torch.int64))
     height, width = frames.shape[-2], frames.shape[-1]
     # One host transfer for the whole batch; each frame is then a single strided slice copy (memory bound).
     shifts: List[List[int]] = shift.detach().to(device=torch.device("cpu"), dtype=torch.int64).tolist()
@@ -65,6 +70,20 @@ def integer_translate(frames: Tensor, shift: Tensor) -> Tensor:
         if x1 > x0 and y1 > y0:
             out[b, :, y0:y1, x0:x1] = frames[b, :, y0 - dy : y1 - dy, x0 - dx : x1 - dx]
     return out
+
+
+def _translate_by_gather(frames: Tensor, shift: Tensor) -> Tensor:
+    """:func:`integer_translate` by index gathering, ``shift`` ``(B, 2)`` int64: no value-dependent shapes."""
+    batch, channels, height, width = frames.shape
+    src_y = torch.arange(height, device=frames.device)[None, :] - shift[:, 1:2]  # (B, H)
+    src_x = torch.arange(width, device=frames.device)[None, :] - shift[:, 0:1]  # (B, W)
+    inside = (((src_y >= 0) & (src_y < height))[:, None, :, None]
+              & ((src_x >= 0) & (src_x < width))[:, None, None, :])
+    rows = torch.gather(frames, 2, src_y.clamp(0, height - 1)[:, None, :, None].expand(batch, channels, height,
+                                                                                        width))
+    moved = torch.gather(rows, 3, src_x.clamp(0, width - 1)[:, None, None, :].expand(batch, channels, height,
+                                                                                      width))
+    return torch.where(inside, moved, torch.zeros_like(moved))
 
 
 class IntegerTranslate(nn.Module):

@@ -7,6 +7,7 @@ from typing import List, Optional
 import torch
 from torch import Tensor, nn
 
+from stn_stab.checks import check_all, check_finite
 from stn_stab.geometry import homography_scale
 
 
@@ -62,8 +63,7 @@ def scale_clamp(
         raise ValueError(f"height and width must be positive, got {height} x {width}")
     if not (low > 0.0 and low <= high):
         raise ValueError(f"need 0 < low <= high, got low={low}, high={high}")
-    if not bool(torch.isfinite(ref_homo_cur).all()):
-        raise ValueError("ref_homo_cur contains NaN or inf")
+    check_finite(ref_homo_cur, "ref_homo_cur contains NaN or inf")
     batch = ref_homo_cur.shape[0]
     if ref_homo_cur.shape[1] == 0:
         return ref_homo_cur.clone()
@@ -76,13 +76,11 @@ def scale_clamp(
             raise TypeError(f"prev_scale must be a floating-point tensor, got {prev_scale.dtype}")
         if prev_scale.dim() != 1 or prev_scale.shape[0] != batch:
             raise ValueError(f"prev_scale must have shape ({batch},), got {prev_scale.shape}")
-        if not bool((torch.isfinite(prev_scale) & (prev_scale > 0)).all()):
-            raise ValueError("prev_scale must be finite and positive")
+        check_all(torch.isfinite(prev_scale) & (prev_scale > 0), "prev_scale must be finite and positive")
         prev = prev_scale.to(ref_homo_cur.dtype)
 
     scales = homography_scale(ref_homo_cur)  # (B, T)
-    if not bool((torch.isfinite(scales) & (scales > 0)).all()):
-        raise ValueError("ref_homo_cur has a singular (zero-scale) homography or h33 = 0")
+    check_all(torch.isfinite(scales) & (scales > 0), "ref_homo_cur has a singular (zero-scale) homography or h33 = 0")
     cx = (width - 1) / 2.0
     cy = (height - 1) / 2.0
     # third homogeneous coordinate of the image centre under the h33-normalised homography

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from stn_stab.__main__ import main
-from stn_stab.cli.export import export_scripted
+from stn_stab.cli.export import export_program, export_scripted, parse_size
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.systems import DEFAULT_METHOD, build_stabilizer
 
@@ -34,7 +34,10 @@ LOADER = textwrap.dedent("""
         else:
             raise SystemExit(name + " must not be importable here")
     import torch
-    module = torch.jit.load(sys.argv[2])
+    if sys.argv[2].endswith(".pt2"):
+        module = torch.export.load(sys.argv[2]).module()
+    else:
+        module = torch.jit.load(sys.argv[2])
     video = torch.load(sys.argv[3])
     torch.save(module(video), sys.argv[4])
     print("ran", tuple(video.shape))
@@ -56,7 +59,7 @@ def exported(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def eager():
-    estimator = MotionEstimator.pretrained(refine_iterations=1)
+    estimator = MotionEstimator.pretrained()
     return build_stabilizer(DEFAULT_METHOD, estimator=estimator).eval()
 
 
@@ -78,16 +81,7 @@ class TestExportScripted:
     def test_loads_without_stn_stab(self, exported, eager, tmp_path):
         path, _ = exported
         video = clip(6, 72, 96)
-        torch.save(video, str(tmp_path / "video.pt"))
-        torch_site = os.path.dirname(os.path.dirname(os.path.abspath(torch.__file__)))
-        env = {"PATH": os.environ.get("PATH", ""), "OMP_NUM_THREADS": "1"}
-        result = subprocess.run(
-            [sys.executable, "-S", "-I", "-W", "ignore", "-c", LOADER, torch_site, path,
-             str(tmp_path / "video.pt"), str(tmp_path / "out.pt")],
-            cwd=str(tmp_path), env=env, capture_output=True, text=True, timeout=120)
-        assert result.returncode == 0, result.stderr
-        assert "stn_stab not importable" in result.stdout and "kornia not importable" in result.stdout
-        out = torch.load(str(tmp_path / "out.pt"))
+        out = run_without_stn_stab(path, video, tmp_path)
         with torch.no_grad():
             expected = eager(video)
         assert out.shape == expected.shape == (6, 3, 66, 88)
@@ -96,6 +90,63 @@ class TestExportScripted:
     def test_missing_folder(self, tmp_path):
         with pytest.raises(FileNotFoundError, match="folder"):
             export_scripted(str(tmp_path / "nowhere" / "stabilizer.pt"))
+
+
+def run_without_stn_stab(path: str, video: torch.Tensor, folder) -> torch.Tensor:
+    torch.save(video, str(folder / "video.pt"))
+    torch_site = os.path.dirname(os.path.dirname(os.path.abspath(torch.__file__)))
+    env = {"PATH": os.environ.get("PATH", ""), "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(
+        [sys.executable, "-S", "-I", "-W", "ignore", "-c", LOADER, torch_site, path,
+         str(folder / "video.pt"), str(folder / "out.pt")],
+        cwd=str(folder), env=env, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "stn_stab not importable" in result.stdout and "kornia not importable" in result.stdout
+    return torch.load(str(folder / "out.pt"))
+
+
+@pytest.fixture(scope="module")
+def program(tmp_path_factory):
+    path = str(tmp_path_factory.mktemp("program") / "stabilizer.pt2")
+    return path, export_program(path, 6, 72, 96)
+
+
+class TestExportProgram:
+    def test_matches_eager(self, program, eager):
+        path, _ = program
+        assert os.path.getsize(path) > 1_000_000 and not os.path.exists(path + ".tmp")
+        video = clip(6, 72, 96)
+        with torch.no_grad():
+            expected = eager(video)
+            out = torch.export.load(path).module()(video)
+        assert out.shape == expected.shape == (6, 3, 66, 88)
+        torch.testing.assert_close(out, expected, atol=1e-5, rtol=0.0)
+
+    def test_value_checks_become_runtime_asserts(self, program):
+        video = clip(6, 72, 96)
+        video[2, :, 10, 10] = float("nan")  # non-finite motion reaches the smoother's finiteness check
+        with pytest.raises(RuntimeError, match="NaN"):
+            program[1].module()(video)
+
+    def test_other_shapes_are_refused(self, program):
+        with pytest.raises(Exception, match="shape|size|expected"):
+            program[1].module()(clip(7, 72, 96))
+
+    @pytest.mark.slow   # a fresh interpreter importing torch
+    def test_loads_without_stn_stab(self, program, eager, tmp_path):
+        video = clip(6, 72, 96)
+        out = run_without_stn_stab(program[0], video, tmp_path)
+        with torch.no_grad():
+            torch.testing.assert_close(out, eager(video), atol=1e-5, rtol=0.0)
+
+    def test_bad_arguments(self, tmp_path):
+        with pytest.raises(ValueError, match="frames"):
+            export_program(str(tmp_path / "x.pt2"), 1, 72, 96)
+        with pytest.raises(FileNotFoundError, match="folder"):
+            export_program(str(tmp_path / "nowhere" / "x.pt2"), 6, 72, 96)
+        assert parse_size("640x360") == (360, 640)
+        with pytest.raises(ValueError, match="640x360"):
+            parse_size("640-360")
 
 
 class TestExportCommand:
@@ -114,6 +165,19 @@ class TestExportCommand:
         module = build_stabilizer("translation-filter", "kalman", estimator=MotionEstimator.pretrained()).eval()
         with torch.no_grad(), torch.jit.optimized_execution(False):
             torch.testing.assert_close(loaded(video), module(video), atol=1e-5, rtol=0.0)
+
+    def test_cli_program(self, tmp_path, capsys):
+        path = str(tmp_path / "stabilizer.pt2")
+        assert main(["export", "-o", path, "--frames", "5", "--size", "80x60"]) == 0
+        assert "torch.export" in capsys.readouterr().out
+        video = clip(5, 60, 80)
+        module = build_stabilizer(DEFAULT_METHOD, estimator=MotionEstimator.pretrained()).eval()
+        with torch.no_grad():
+            torch.testing.assert_close(torch.export.load(path).module()(video), module(video), atol=1e-5, rtol=0.0)
+
+    def test_cli_bad_size(self, tmp_path, capsys):
+        assert main(["export", "-o", str(tmp_path / "x.pt2"), "--size", "big"]) == 2
+        assert "--size" in capsys.readouterr().err
 
     def test_cli_error(self, tmp_path, capsys):
         code = main(["export", "-o", str(tmp_path / "nowhere" / "x.pt")])

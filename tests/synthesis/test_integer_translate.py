@@ -54,6 +54,19 @@ SHIFTS = [
 
 
 class TestIntegerTranslate:
+    @pytest.mark.parametrize("dtype", [torch.uint8, torch.float32])
+    def test_exported_program_matches_numpy_reference(self, dtype):
+        # torch.export takes the gather implementation (no value-dependent slicing)
+        class Translate(torch.nn.Module):
+            def forward(self, frames: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+                return integer_translate(frames, shift)
+
+        frames = random_frames((len(SHIFTS), 3, 5, 7), dtype)
+        shifts = torch.tensor(SHIFTS, dtype=torch.float32)
+        program = torch.export.export(Translate(), (frames, shifts), strict=False)
+        expected = torch.from_numpy(reference_translate(frames.numpy(), np.array(SHIFTS)))
+        assert torch.equal(program.module()(frames, shifts), expected)
+
     def test_shape_and_dtype(self):
         frames = random_frames((2, 3, 5, 7), torch.uint8)
         out = integer_translate(frames, torch.tensor([[1.0, 2.0], [-1.0, 0.0]]))
