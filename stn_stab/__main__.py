@@ -1,28 +1,39 @@
 """``python -m stn_stab <command>`` / ``stn-stab <command>``."""
 
 import argparse
+import importlib
 import sys
 from typing import List, Optional
 
 from stn_stab import __version__
 
+# command -> (module in stn_stab.cli with add_arguments(parser) and run(args) -> int, help)
+COMMANDS = {
+    "stabilize": ("stabilize", "stabilise a video file"),
+    "export": ("export", "write a TorchScript (.pt) or torch.export (.pt2) stabiliser"),
+    "demo": ("demo", "make a shaky demo clip with known motion and stabilise it"),
+    "make-dataset": ("make_dataset", "make shaky videos with known motion from stable ones (Algorithm 1)"),
+    "evaluate": ("evaluate", "run stabilisers on a dataset and report the metrics (Ch. 3.4)"),
+    "select-filter": ("select_filter", "sweep Table 7.1's filters and levels, rank them with Stab (Ch. 7.2)"),
+}
+
 
 def main(argv: Optional[List[str]] = None) -> int:
-    from stn_stab.cli import demo, export, stabilize
-
     parser = argparse.ArgumentParser(prog="stn-stab", description="Video stabilisation with a Spatial "
                                      "Transformer Network (PyTorch + Kornia).")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    stabilize.add_arguments(sub.add_parser("stabilize", help="stabilise a video file"))
-    export.add_arguments(sub.add_parser("export", help="write a TorchScript stabiliser"))
-    demo.add_arguments(sub.add_parser("demo", help="make a shaky demo clip with known motion and stabilise it"))
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # build only the chosen command's parser: importing every command (matplotlib, the evaluation code...)
+    # would slow the start-up of `stabilize`
+    chosen = [argv[0]] if argv and argv[0] in COMMANDS else list(COMMANDS)
+    modules = {}
+    for command in chosen:
+        module_name, help_text = COMMANDS[command]
+        modules[command] = importlib.import_module(f"stn_stab.cli.{module_name}")
+        modules[command].add_arguments(sub.add_parser(command, help=help_text))
     args = parser.parse_args(argv)
-    if args.command == "stabilize":
-        return stabilize.run(args)
-    if args.command == "export":
-        return export.run(args)
-    return demo.run(args)
+    return modules[args.command].run(args)
 
 
 if __name__ == "__main__":

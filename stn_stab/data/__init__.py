@@ -1,10 +1,12 @@
 """Synthetic training and evaluation data: procedural images and clips, camera shake, Algorithm 1."""
 
+from stn_stab.data.dataset import DatasetVideo, VideoParams, load_dataset, make_dataset, read_params
 from stn_stab.data.jitter import RandomShakePath, homography_to_shake, random_shake_path, shake_to_homography
 from stn_stab.data.procedural import (
     DeadLeaves,
     PhotometricAugment,
     RandomImage,
+    SceneStream,
     SceneVideo,
     clouds,
     dead_leaves,
@@ -12,8 +14,10 @@ from stn_stab.data.procedural import (
     photometric_augment,
     random_image,
     render_scene_video,
+    render_scene_video_stream,
     textured_gradient,
 )
+from stn_stab.data.shake_pool import ShakePool, load_shake_pool
 from stn_stab.data.synthetic_video import (
     SyntheticPair,
     UndoShake,
@@ -25,6 +29,15 @@ from stn_stab.data.synthetic_video import (
 )
 
 __all__ = [
+    "DatasetVideo",
+    "VideoParams",
+    "load_dataset",
+    "load_shake_pool",
+    "make_dataset",
+    "read_params",
+    "render_scene_video_stream",
+    "SceneStream",
+    "ShakePool",
     "DeadLeaves",
     "PhotometricAugment",
     "RandomImage",

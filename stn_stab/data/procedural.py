@@ -16,7 +16,7 @@ device, and fully determined by the state of the ``torch.Generator`` passed in.
 """
 
 import math
-from typing import List, Optional, Tuple
+from typing import Iterator, List, NamedTuple, Optional, Tuple
 
 import torch
 from kornia.filters import gaussian_blur2d
@@ -31,6 +31,8 @@ __all__ = [
     "random_image",
     "photometric_augment",
     "render_scene_video",
+    "render_scene_video_stream",
+    "SceneStream",
     "DeadLeaves",
     "RandomImage",
     "PhotometricAugment",
@@ -486,33 +488,12 @@ def _rotation_scale(angle: Tensor, scale: Tensor) -> Tensor:
     return out
 
 
-def render_scene_video(num_frames: int, height: int, width: int, generator: torch.Generator,
-                       pan_px_per_frame: Tuple[float, float] = (0.5, 0.2), zoom_amplitude: float = 0.03,
-                       zoom_period_frames: float = 150.0, num_objects: Optional[int] = None,
-                       canvas_scale: float = 1.5, dtype: torch.dtype = torch.float32) -> Tensor:
-    """A stable "camera" clip of a procedural scene: a smooth pan and a gentle zoom over a textured canvas.
-
-    The canvas is a :func:`dead_leaves` image at least ``canvas_scale`` times the frame, grown if needed so
-    that the whole camera path stays inside it. The camera window of frame ``t`` is centred at
-    ``c0 + t * pan_px_per_frame`` (canvas pixels) and zooms by ``exp(zoom_amplitude * sin(2 pi t / period))``;
-    this is the intentional camera motion a stabiliser must keep. Each of the ``num_objects`` small textured
-    objects (random 1-2 when ``None``) moves on its own smooth Lissajous path and turns slowly in the scene.
-
-    Args:
-        num_frames: number of frames ``T``.
-        height: frame height ``H`` in pixels.
-        width: frame width ``W`` in pixels.
-        generator: the source of randomness; the clip is made on its device.
-        pan_px_per_frame: camera pan ``(dx, dy)`` in pixels per frame.
-        zoom_amplitude: amplitude of the log of the zoom factor.
-        zoom_period_frames: period of the zoom oscillation, in frames.
-        num_objects: number of independently moving objects; ``None`` draws 1 or 2.
-        canvas_scale: smallest canvas size as a multiple of the frame size.
-        dtype: floating-point dtype of the result.
-
-    Returns:
-        ``(T, 3, H, W)`` RGB frames in ``[0, 1]``.
-    """
+def _scene_setup(num_frames: int, height: int, width: int, generator: torch.Generator,
+                 pan_px_per_frame: Tuple[float, float], zoom_amplitude: float, zoom_period_frames: float,
+                 num_objects: Optional[int], canvas_scale: float,
+                 dtype: torch.dtype) -> Tuple[Tensor, Tensor, List[Tensor], List[Tensor]]:
+    """Every random draw of :func:`render_scene_video`: canvas, camera ``frame_homo_canvas`` ``(T, 3, 3)``,
+    premultiplied RGBA sprites and their ``canvas_homo_sprite`` paths ``(T, 3, 3)``."""
     _check_size(height, width)
     if num_frames < 1:
         raise ValueError(f"num_frames must be >= 1, got {num_frames}")
@@ -572,22 +553,119 @@ def render_scene_video(num_frames: int, height: int, width: int, generator: torc
             _translation(pos_x, pos_y) @ _rotation_scale(spin * t, torch.ones_like(t))
             @ _translation(torch.full_like(t, -half), torch.full_like(t, -half)))
 
+    return canvas, frame_homo_canvas, sprites, canvas_homo_sprites
+
+
+def _render_scene_chunk(canvas: Tensor, frame_homo_canvas: Tensor, sprites: List[Tensor],
+                        canvas_homo_sprites: List[Tensor], start: int, stop: int, height: int,
+                        width: int) -> Tensor:
+    """Frames ``start..stop-1`` ``(stop - start, 3, H, W)`` of a scene made by :func:`_scene_setup`."""
+    homo = frame_homo_canvas[start:stop]
+    count = stop - start
+    frame = warp_perspective(canvas[None].expand(count, 3, canvas.shape[1], canvas.shape[2]), homo,
+                             (height, width), mode="bilinear", padding_mode="border", align_corners=True)
+    for i in range(len(sprites)):
+        sprite = sprites[i]
+        rgba = warp_perspective(sprite[None].expand(count, 4, sprite.shape[1], sprite.shape[2]),
+                                homo @ canvas_homo_sprites[i][start:stop], (height, width),
+                                mode="bilinear", padding_mode="zeros", align_corners=True)
+        frame = frame * (1.0 - rgba[:, 3:4]) + rgba[:, :3]
+    return frame.clamp(0.0, 1.0)
+
+
+def render_scene_video(num_frames: int, height: int, width: int, generator: torch.Generator,
+                       pan_px_per_frame: Tuple[float, float] = (0.5, 0.2), zoom_amplitude: float = 0.03,
+                       zoom_period_frames: float = 150.0, num_objects: Optional[int] = None,
+                       canvas_scale: float = 1.5, dtype: torch.dtype = torch.float32) -> Tensor:
+    """A stable "camera" clip of a procedural scene: a smooth pan and a gentle zoom over a textured canvas.
+
+    The canvas is a :func:`dead_leaves` image at least ``canvas_scale`` times the frame, grown if needed so
+    that the whole camera path stays inside it. The camera window of frame ``t`` is centred at
+    ``c0 + t * pan_px_per_frame`` (canvas pixels) and zooms by ``exp(zoom_amplitude * sin(2 pi t / period))``;
+    this is the intentional camera motion a stabiliser must keep. Each of the ``num_objects`` small textured
+    objects (random 1-2 when ``None``) moves on its own smooth Lissajous path and turns slowly in the scene.
+
+    Args:
+        num_frames: number of frames ``T``.
+        height: frame height ``H`` in pixels.
+        width: frame width ``W`` in pixels.
+        generator: the source of randomness; the clip is made on its device.
+        pan_px_per_frame: camera pan ``(dx, dy)`` in pixels per frame.
+        zoom_amplitude: amplitude of the log of the zoom factor.
+        zoom_period_frames: period of the zoom oscillation, in frames.
+        num_objects: number of independently moving objects; ``None`` draws 1 or 2.
+        canvas_scale: smallest canvas size as a multiple of the frame size.
+        dtype: floating-point dtype of the result.
+
+    Returns:
+        ``(T, 3, H, W)`` RGB frames in ``[0, 1]``.
+    """
+    canvas, frame_homo_canvas, sprites, canvas_homo_sprites = _scene_setup(
+        num_frames, height, width, generator, pan_px_per_frame, zoom_amplitude, zoom_period_frames, num_objects,
+        canvas_scale, dtype)
     frames: List[Tensor] = []
     chunk = 16
     for start in range(0, num_frames, chunk):
         stop = min(start + chunk, num_frames)
-        homo = frame_homo_canvas[start:stop]
-        count = stop - start
-        frame = warp_perspective(canvas[None].expand(count, 3, canvas_h, canvas_w), homo, (height, width),
-                                 mode="bilinear", padding_mode="border", align_corners=True)
-        for i in range(n_objects):
-            sprite = sprites[i]
-            rgba = warp_perspective(sprite[None].expand(count, 4, sprite.shape[1], sprite.shape[2]),
-                                    homo @ canvas_homo_sprites[i][start:stop], (height, width),
-                                    mode="bilinear", padding_mode="zeros", align_corners=True)
-            frame = frame * (1.0 - rgba[:, 3:4]) + rgba[:, :3]
-        frames.append(frame)
-    return torch.cat(frames, 0).clamp(0.0, 1.0)
+        frames.append(_render_scene_chunk(canvas, frame_homo_canvas, sprites, canvas_homo_sprites, start, stop,
+                                          height, width))
+    return torch.cat(frames, 0)
+
+
+class SceneStream(NamedTuple):
+    """A procedural stable clip rendered lazily, with its camera motion (:func:`render_scene_video_stream`).
+
+    Attributes:
+        frames: iterator over consecutive ``(B, 3, H, W)`` chunks of the clip, RGB in ``[0, 1]``.
+        frame_homo_canvas: ``(T, 3, 3)`` float64, maps canvas pixels to the pixels of frame ``t``.
+        prev_homo_cur: ``(T - 1, 3, 3)`` float64, the camera's inter-frame motion: element ``t`` maps pixels
+            of frame ``t + 1`` to frame ``t``. It is the motion of the background; the moving objects move
+            on their own.
+    """
+
+    frames: Iterator[Tensor]
+    frame_homo_canvas: Tensor
+    prev_homo_cur: Tensor
+
+
+def _scene_chunks(canvas: Tensor, frame_homo_canvas: Tensor, sprites: List[Tensor],
+                  canvas_homo_sprites: List[Tensor], height: int, width: int,
+                  chunk_size: int) -> Iterator[Tensor]:
+    num_frames = frame_homo_canvas.shape[0]
+    for start in range(0, num_frames, chunk_size):
+        stop = min(start + chunk_size, num_frames)
+        yield _render_scene_chunk(canvas, frame_homo_canvas, sprites, canvas_homo_sprites, start, stop, height,
+                                  width)
+
+
+def render_scene_video_stream(num_frames: int, height: int, width: int, generator: torch.Generator,
+                              pan_px_per_frame: Tuple[float, float] = (0.5, 0.2), zoom_amplitude: float = 0.03,
+                              zoom_period_frames: float = 150.0, num_objects: Optional[int] = None,
+                              canvas_scale: float = 1.5, dtype: torch.dtype = torch.float32,
+                              chunk_size: int = 16) -> SceneStream:
+    """:func:`render_scene_video` rendered chunk by chunk, with the camera's true motion.
+
+    Takes the same arguments and draws the same random numbers (all of them at once, before the first chunk
+    is rendered), so concatenating the chunks gives exactly ``render_scene_video(...)``; only the canvas and
+    ``chunk_size`` frames are in memory at a time.
+
+    Args:
+        num_frames, height, width, generator, pan_px_per_frame, zoom_amplitude, zoom_period_frames, num_objects,
+            canvas_scale, dtype: as :func:`render_scene_video`.
+        chunk_size: most frames per yielded chunk.
+
+    Returns:
+        :class:`SceneStream`: the chunk iterator and the camera homographies.
+    """
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    canvas, frame_homo_canvas, sprites, canvas_homo_sprites = _scene_setup(
+        num_frames, height, width, generator, pan_px_per_frame, zoom_amplitude, zoom_period_frames, num_objects,
+        canvas_scale, dtype)
+    camera = frame_homo_canvas.double()
+    prev_homo_cur = camera[:-1] @ torch.linalg.inv(camera[1:])
+    frames = _scene_chunks(canvas, frame_homo_canvas, sprites, canvas_homo_sprites, height, width, chunk_size)
+    return SceneStream(frames, camera, prev_homo_cur)
 
 
 class DeadLeaves(nn.Module):
