@@ -14,7 +14,7 @@ from torch import Tensor
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
-from stn_stab.metrics.functional._features import check_video, resolve_detector
+from stn_stab.metrics.functional._features import RANSAC_REPROJ_THRESHOLD, check_video, resolve_detector
 from stn_stab.metrics.functional.no_reference import (
     camera_path_from_homographies,
     cropping_ratio_from_homographies,
@@ -32,7 +32,9 @@ class _PerFrameHomographyMetric(Metric):
     is_differentiable = False
     full_state_update = False
 
-    def __init__(self, detector: str = "auto", ransac_reproj_threshold: float = 3.0, **kwargs: Any) -> None:
+    def __init__(
+        self, detector: str = "auto", ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD, **kwargs: Any
+    ) -> None:
         super().__init__(**kwargs)
         self.detector = resolve_detector(detector)
         self.ransac_reproj_threshold = float(ransac_reproj_threshold)
@@ -72,7 +74,7 @@ class CroppingRatio(_PerFrameHomographyMetric):
 
     Args:
         detector: ``"sift"``, ``"orb"`` or ``"auto"`` (SIFT when OpenCV has it).
-        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels (5 by default).
         kwargs: forwarded to ``torchmetrics.Metric``.
     """
 
@@ -96,7 +98,7 @@ class DistortionValue(_PerFrameHomographyMetric):
 
     Args:
         detector: ``"sift"``, ``"orb"`` or ``"auto"`` (SIFT when OpenCV has it).
-        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels (5 by default).
         kwargs: forwarded to ``torchmetrics.Metric``.
     """
 
@@ -116,14 +118,15 @@ class StabilityScore(Metric):
 
     ``update(stabilized)`` takes consecutive ``(T, C, H, W)`` chunks of one video, in order. The
     consecutive-frame homographies are kept (``dist_reduce_fx="cat"``) and ``compute()`` accumulates them into
-    the camera path and returns the dict of the functional (``stability``, ``translation``, ``rotation``,
-    ``translation_x``, ``translation_y``, ``average``, ``num_failed``). Needs at least 3 frames in total.
+    the camera path and returns the dict of the functional (``stability`` (min of translation and rotation),
+    ``stability_mean``, ``translation``, ``rotation``, ``translation_x``, ``translation_y``, ``num_failed``).
+    Needs at least 3 frames in total.
 
     Args:
         num_low: number of low frequencies (1..num_low, DC excluded).
         eps: energy regulariser in px^2 / deg^2.
         detector: ``"sift"``, ``"orb"`` or ``"auto"`` (SIFT when OpenCV has it).
-        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels (5 by default).
         kwargs: forwarded to ``torchmetrics.Metric``.
     """
 
@@ -138,7 +141,7 @@ class StabilityScore(Metric):
         num_low: int = 5,
         eps: float = 1e-6,
         detector: str = "auto",
-        ransac_reproj_threshold: float = 3.0,
+        ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD,
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)

@@ -7,13 +7,13 @@ functional twin in :mod:`stn_stab.metrics.functional.reference` on the full vide
 OpenCV-based metrics are kept in float64; results are returned in the metric's dtype.
 """
 
-from typing import Any, Dict
+from typing import Any, Dict, Optional
 
 import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from stn_stab.metrics.functional._features import check_video
+from stn_stab.metrics.functional._features import JPEG_QUALITY, check_jpeg_quality, check_video
 from stn_stab.metrics.functional.reference import (
     _feature_displacement_compute,
     _feature_displacement_update,
@@ -106,6 +106,8 @@ class FeatureDisplacement(Metric):
         win_size: Lucas-Kanade window side in pixels.
         max_level: Lucas-Kanade pyramid levels above full resolution.
         max_fb_error: forward-backward consistency threshold in pixels.
+        border_margin: smallest distance in pixels of a kept feature to the frame border, ``None`` for
+            ``win_size // 2``.
         kwargs: forwarded to ``torchmetrics.Metric``.
     """
 
@@ -121,6 +123,7 @@ class FeatureDisplacement(Metric):
         win_size: int = 21,
         max_level: int = 3,
         max_fb_error: float = 1.0,
+        border_margin: Optional[float] = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
@@ -130,6 +133,7 @@ class FeatureDisplacement(Metric):
         self.win_size = int(win_size)
         self.max_level = int(max_level)
         self.max_fb_error = float(max_fb_error)
+        self.border_margin = None if border_margin is None else float(border_margin)
         for name in ("sum_dx", "sum_dy", "sum_dx_px", "sum_dy_px"):
             self.add_state(name, default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
         self.add_state("num_valid_frames", default=torch.tensor(0), dist_reduce_fx="sum")
@@ -140,7 +144,7 @@ class FeatureDisplacement(Metric):
         stats = _feature_displacement_update(
             stabilized, ground_truth, max_corners=self.max_corners, quality_level=self.quality_level,
             min_distance=self.min_distance, win_size=self.win_size, max_level=self.max_level,
-            max_fb_error=self.max_fb_error)
+            max_fb_error=self.max_fb_error, border_margin=self.border_margin)
         for name, value in stats.items():
             setattr(self, name, getattr(self, name) + value.to(self.device))
 
@@ -152,13 +156,13 @@ class FeatureDisplacement(Metric):
 
 
 class ResolutionPreservation(Metric):
-    """Resolution preservation, Eq. 3.5, from PNG-encoded frame sizes.
+    """Resolution preservation, Eq. 3.5, from the sizes of JPEG-encoded frames at a fixed quality.
 
     See :func:`~stn_stab.metrics.functional.resolution_preservation`; the chunks may differ in frame size
     between ``stabilized`` and ``ground_truth``.
 
     Args:
-        compression: PNG zlib compression level in ``[0, 9]``.
+        jpeg_quality: JPEG quality in ``[1, 100]`` (default 90).
         kwargs: forwarded to ``torchmetrics.Metric``.
     """
 
@@ -166,17 +170,16 @@ class ResolutionPreservation(Metric):
     higher_is_better = True
     full_state_update = False
 
-    def __init__(self, compression: int = 3, **kwargs: Any) -> None:
+    def __init__(self, jpeg_quality: int = JPEG_QUALITY, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        if not 0 <= compression <= 9:
-            raise ValueError(f"compression must be a PNG zlib level in [0, 9], got {compression}.")
-        self.compression = int(compression)
+        check_jpeg_quality(jpeg_quality)
+        self.jpeg_quality = int(jpeg_quality)
         self.add_state("sum_ratio", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
         self.add_state("num_frames", default=torch.tensor(0), dist_reduce_fx="sum")
 
     def update(self, stabilized: Tensor, ground_truth: Tensor) -> None:
         """Add the frames of a chunk."""
-        total, count = _resolution_preservation_update(stabilized, ground_truth, self.compression)
+        total, count = _resolution_preservation_update(stabilized, ground_truth, self.jpeg_quality)
         self.sum_ratio = self.sum_ratio + total.to(self.device)
         self.num_frames = self.num_frames + count.to(self.device)
 

@@ -4,10 +4,13 @@ import pytest
 import torch
 
 from stn_stab.metrics.functional._features import (
+    LOWE_RATIO,
+    RANSAC_REPROJ_THRESHOLD,
     HomographyEstimator,
+    check_jpeg_quality,
     check_same_length,
     check_video,
-    png_num_bytes,
+    jpeg_num_bytes,
     resolve_detector,
     to_gray_uint8,
     to_uint8_image,
@@ -50,12 +53,24 @@ class TestImageConversion:
         image = to_uint8_image(torch.tensor([[[-0.5, 1.5]]]))
         np.testing.assert_array_equal(image[:, :, 0], [[0, 255]])
 
-    def test_png_num_bytes(self, video):
+    def test_jpeg_num_bytes(self, video):
         image = to_uint8_image(video[0])
-        for level in (0, 3, 9):
-            _, buffer = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, level])
-            assert png_num_bytes(video[0], level) == buffer.size
-        assert png_num_bytes(torch.zeros(3, 96, 128)) < png_num_bytes(video[0])
+        for quality in (10, 90, 100):
+            _, buffer = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+            assert jpeg_num_bytes(video[0], quality) == buffer.size
+        _, default = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        assert jpeg_num_bytes(video[0]) == default.size
+        # Detail costs bytes, and a higher quality keeps more of it.
+        assert jpeg_num_bytes(torch.zeros(3, 96, 128)) < jpeg_num_bytes(video[0])
+        assert jpeg_num_bytes(video[0], 50) < jpeg_num_bytes(video[0], 95)
+
+    def test_jpeg_quality_errors(self, video):
+        with pytest.raises(ValueError, match="jpeg_quality"):
+            jpeg_num_bytes(video[0], 0)
+        with pytest.raises(ValueError, match="jpeg_quality"):
+            check_jpeg_quality(101)
+        with pytest.raises(TypeError, match="jpeg_quality"):
+            check_jpeg_quality(90.0)
 
 
 class TestTrackFeatures:
@@ -66,6 +81,22 @@ class TestTrackFeatures:
         ref_points, cur_points = track_features(ref, cur)
         assert ref_points.shape == cur_points.shape and ref_points.shape[1] == 2 and len(ref_points) > 20
         np.testing.assert_allclose(np.median(cur_points - ref_points, axis=0), [5.0, -2.0], atol=0.1)
+
+    def test_border_margin(self, texture, windows):
+        tex = texture(160, 200, seed=9)
+        ref = to_gray_uint8(windows(tex, [(30, 40)])[0])
+        cur = to_gray_uint8(windows(tex, [(32, 35)])[0])
+        height, width = ref.shape
+        for margin, expected in ((None, 10.0), (0.0, 0.0), (20.0, 20.0)):
+            ref_points, cur_points = track_features(ref, cur, border_margin=margin)
+            for points in (ref_points, cur_points):
+                assert points[:, 0].min() >= expected and points[:, 0].max() <= width - 1 - expected
+                assert points[:, 1].min() >= expected and points[:, 1].max() <= height - 1 - expected
+        assert len(track_features(ref, cur, border_margin=0.0)[0]) > len(track_features(ref, cur)[0])
+        # Away from the border the Lucas-Kanade window sees only image content: a clean shift is exact.
+        ref_points, cur_points = track_features(ref, cur)
+        np.testing.assert_allclose(cur_points - ref_points, np.broadcast_to([5.0, -2.0], ref_points.shape),
+                                   atol=0.02)
 
     def test_flat_frame_has_no_tracks(self):
         flat = np.full((40, 50), 128, dtype=np.uint8)
@@ -79,6 +110,30 @@ class TestHomographyEstimator:
         assert resolve_detector("orb") == "orb"
         with pytest.raises(ValueError):
             resolve_detector("akaze")
+
+    def test_defaults_follow_the_reference_code(self):
+        assert LOWE_RATIO == 0.7 and RANSAC_REPROJ_THRESHOLD == 5.0
+        estimator = HomographyEstimator()
+        assert estimator.ransac_reproj_threshold == 5.0 and estimator.ransac_seed == 0
+        with pytest.raises(ValueError, match="ransac_reproj_threshold"):
+            HomographyEstimator("auto", 0.0)
+
+    def test_fit_is_reproducible(self, texture, windows):
+        # Matches with outliers, so that RANSAC's sampling matters; the fixed seed makes fits repeat exactly,
+        # whatever drew from OpenCV's global generator in between.
+        tex = texture(160, 200, seed=11)
+        src_frame = windows(tex, [(30, 40)])[0]
+        dst_frame = windows(tex, [(33, 44)])[0].clone()
+        dst_frame[:, 10:40, 10:60] = windows(tex, [(0, 0)])[0][:, 10:40, 10:60]  # a patch that moved elsewhere
+        estimator = HomographyEstimator("auto")
+        src = estimator.describe(to_gray_uint8(src_frame))
+        dst = estimator.describe(to_gray_uint8(dst_frame))
+        first = estimator.fit(src, dst)
+        cv2.setRNGSeed(12345)
+        cv2.randu(np.zeros((100, 100)), 0, 1)
+        second = HomographyEstimator("auto").fit(src, dst)
+        assert first is not None
+        np.testing.assert_array_equal(first, second)
 
     def test_fit_and_failure(self, texture, windows):
         tex = texture(160, 200, seed=10)

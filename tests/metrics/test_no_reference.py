@@ -1,3 +1,4 @@
+import inspect
 import math
 
 import cv2
@@ -147,6 +148,15 @@ class TestCameraPathFromHomographies:
         torch.testing.assert_close(camera_path_from_homographies(torch.from_numpy(steps)),
                                    torch.tensor(expected, dtype=torch.float64))
 
+    def test_true_rotation_angle(self):
+        # A = R(theta) diag(1.2, 0.8): atan2(h10, h00) is theta exactly; atan(h10 / h11) (found in some
+        # copies of the reference code) would give atan(1.5 tan(theta)).
+        step = torch.eye(3, dtype=torch.float64)
+        step[:2, :2] = _similarity(1.0, 4.0)[:2, :2] @ torch.diag(torch.tensor([1.2, 0.8], dtype=torch.float64))
+        angle = camera_path_from_homographies(step[None])[1, 2].item()
+        assert angle == pytest.approx(4.0, abs=1e-12)
+        assert math.degrees(math.atan(step[1, 0].item() / step[1, 1].item())) > 5.9
+
     def test_errors(self):
         with pytest.raises(ValueError):
             camera_path_from_homographies(torch.eye(3))
@@ -162,6 +172,17 @@ class TestCameraPathFromHomographies:
         torch.testing.assert_close(scripted(steps), camera_path_from_homographies(steps))
 
 
+def _difrint_scores(path: np.ndarray) -> tuple:
+    """Translation and rotation scores of the DIFRINT recipe (|fft|^2, drop DC, first half, 5 lowest)."""
+    def score(signal):
+        energy = np.abs(np.fft.fft(signal)) ** 2
+        energy = np.delete(energy, 0)
+        energy = energy[: len(energy) // 2]
+        return energy[:5].sum() / energy.sum()
+
+    return score(np.sqrt(path[:, 0] ** 2 + path[:, 1] ** 2)), score(path[:, 2])
+
+
 class TestStabilityScoreFromPath:
     def test_smooth_vs_shaky(self):
         t = torch.arange(60, dtype=torch.float64)
@@ -169,18 +190,54 @@ class TestStabilityScoreFromPath:
         scores = stability_score_from_path(smooth, eps=0.0 + 1e-12)
         assert scores["translation_y"].item() == pytest.approx(1.0)
         assert scores["rotation"].item() == pytest.approx(1.0)
+        # A linear pan is a ramp, whose spectrum decays as 1 / k: about 0.89 of it lies in bins 1..5.
+        assert scores["translation"].item() > 0.85
         shaky = smooth.clone()
         shaky[:, 2] = torch.randn(60, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
         shaky_scores = stability_score_from_path(shaky)
         assert shaky_scores["rotation"] < 0.5
         s = shaky_scores
         assert s["stability"] == torch.minimum(s["translation"], s["rotation"])
-        assert s["translation"] == 0.5 * (s["translation_x"] + s["translation_y"])
-        assert s["average"] == 0.5 * (s["translation"] + s["rotation"])
+        assert s["stability"] == s["rotation"]
+        assert s["stability_mean"] == 0.5 * (s["translation"] + s["rotation"])
+        assert set(s) == {"stability", "stability_mean", "translation", "rotation", "translation_x",
+                          "translation_y"}
+
+    def test_against_difrint_recipe(self):
+        generator = torch.Generator().manual_seed(3)
+        path = torch.randn(41, 3, dtype=torch.float64, generator=generator).cumsum(0)
+        path[0] = 0.0
+        translation, rotation = _difrint_scores(path.numpy())
+        scores = stability_score_from_path(path, eps=0.0)
+        assert scores["translation"].item() == pytest.approx(translation, rel=1e-10)
+        assert scores["rotation"].item() == pytest.approx(rotation, rel=1e-10)
+        assert scores["stability"].item() == pytest.approx(min(translation, rotation), rel=1e-10)
+        assert scores["stability_mean"].item() == pytest.approx((translation + rotation) / 2, rel=1e-10)
+
+    def test_magnitude_hides_a_small_shake_across_a_pan(self):
+        # What DIFRINT's magnitude does and the per-axis diagnostics do not: shake in y beside a big x pan.
+        t = torch.arange(60, dtype=torch.float64)
+        shake = torch.randn(60, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+        path = torch.stack([20 * t, shake, 0.0 * t], dim=-1)
+        scores = stability_score_from_path(path)
+        pan_only = stability_score_from_path(torch.stack([20 * t, 0.0 * t, 0.0 * t], dim=-1))
+        assert scores["translation"].item() == pytest.approx(pan_only["translation"].item(), abs=1e-3)
+        assert scores["translation_y"] < 0.5
 
     def test_errors(self):
         with pytest.raises(ValueError):
             stability_score_from_path(torch.zeros(10, 2))
+        with pytest.raises(TypeError):
+            stability_score_from_path(torch.zeros(10, 3, dtype=torch.int64))
+
+    def test_gradcheck(self):
+        path = torch.randn(12, 3, dtype=torch.float64).cumsum(0)
+        path[0] = 0.0  # frame 0 of a path from camera_path_from_homographies: the gradient must stay finite
+        path.requires_grad_()
+        assert torch.autograd.gradcheck(lambda p: stability_score_from_path(p, num_low=2)["stability_mean"],
+                                        (path,))
+        stability_score_from_path(path)["translation"].backward()
+        assert torch.isfinite(path.grad).all()
 
     def test_jit(self):
         scripted = torch.jit.script(stability_score_from_path)
@@ -292,6 +349,19 @@ class TestDistortionValue:
 
 
 class TestStabilityScore:
+    def test_defaults_follow_the_reference_code(self):
+        for function in (stability_score, cropping_ratio, distortion_value, estimate_homographies,
+                         estimate_consecutive_homographies, StabilityScore, CroppingRatio, DistortionValue):
+            assert inspect.signature(function).parameters["ransac_reproj_threshold"].default == 5.0
+
+    def test_reproducible(self, long_videos):
+        video = long_videos["shaky"][:15]
+        first = stability_score(video)
+        cv2.setRNGSeed(987)  # disturb OpenCV's global generator between the runs
+        second = stability_score(video)
+        for key in first:
+            assert torch.equal(first[key], second[key]), key
+
     def test_static_is_one(self, long_videos):
         out = stability_score(long_videos["static"])
         assert out["stability"].item() == pytest.approx(1.0, abs=1e-3)
@@ -302,7 +372,8 @@ class TestStabilityScore:
         pan = stability_score(long_videos["pan"])
         assert shaky["num_failed"].item() == 0
         # White-noise translation puts on average 5/19 of its energy in the 5 lowest of 19 frequencies.
-        assert shaky["stability"].item() < 0.5
+        assert shaky["stability"].item() < 0.5 and shaky["stability_mean"].item() < 0.6
+        assert shaky["translation"].item() < 0.5
         assert shaky["translation_x"].item() < 0.5 and shaky["translation_y"].item() < 0.5
         assert pan["translation_x"].item() > 0.8
         assert pan["stability"].item() > 1.8 * shaky["stability"].item()

@@ -169,7 +169,7 @@ class TestFeatureDisplacement:
             assert abs(out[key].item()) < 1e-6
         assert out["num_valid_frames"].item() == 10 and out["num_skipped_frames"].item() == 0
 
-    @pytest.mark.parametrize("shift_x, shift_y", [(3, 0), (-2, 4)])
+    @pytest.mark.parametrize("shift_x, shift_y", [(3, 0), (-2, 4), (7, -5)])
     def test_known_shift(self, texture, windows, shift_x, shift_y):
         tex = texture(160, 200, seed=1)
         offsets = [(30 + i, 40) for i in range(6)]
@@ -177,12 +177,25 @@ class TestFeatureDisplacement:
         # Content at column c of the ground truth is at column c + shift_x of the stabilised frame.
         st = windows(tex, [(r - shift_y, c - shift_x) for r, c in offsets])
         out = feature_displacement(st, gt)
-        assert out["dx_px"].item() == pytest.approx(abs(shift_x), abs=0.1)
-        assert out["dy_px"].item() == pytest.approx(abs(shift_y), abs=0.1)
+        assert out["dx_px"].item() == pytest.approx(abs(shift_x), abs=0.05)
+        assert out["dy_px"].item() == pytest.approx(abs(shift_y), abs=0.05)
         # x is normalised by the width (128), y by the height (96).
+        assert out["dx"].item() == pytest.approx(abs(shift_x) / 128, abs=0.05 / 128)
+        assert out["dy"].item() == pytest.approx(abs(shift_y) / 96, abs=0.05 / 96)
         assert out["dx"].item() == pytest.approx(out["dx_px"].item() / 128, rel=1e-5, abs=1e-9)
         assert out["dy"].item() == pytest.approx(out["dy_px"].item() / 96, rel=1e-5, abs=1e-9)
         assert out["num_skipped_frames"].item() == 0
+
+    def test_border_margin_removes_the_border_bias(self, texture, windows):
+        tex = texture(160, 200, seed=1)
+        offsets = [(30 + i, 40) for i in range(6)]
+        gt = windows(tex, offsets)
+        st = windows(tex, [(r, c - 3) for r, c in offsets])
+        # With the margin the shift is exact; tracks near the border (margin 0) are biased.
+        with_margin = feature_displacement(st, gt)["dx_px"].item()
+        without = feature_displacement(st, gt, border_margin=0.0)["dx_px"].item()
+        assert with_margin == pytest.approx(3.0, abs=0.005)
+        assert abs(without - 3.0) > 0.01
 
     def test_flat_frames_are_skipped(self, video):
         flat = torch.full_like(video, 0.5)
@@ -205,6 +218,8 @@ class TestFeatureDisplacement:
         p1, s1, _ = cv2.calcOpticalFlowPyrLK(to_gray[0], to_gray[1], p0, None, winSize=(21, 21), maxLevel=3)
         p0b, s0, _ = cv2.calcOpticalFlowPyrLK(to_gray[1], to_gray[0], p1, None, winSize=(21, 21), maxLevel=3)
         keep = (s1.ravel() == 1) & (s0.ravel() == 1) & (np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1) < 1)
+        for p in (p0.reshape(-1, 2), p1.reshape(-1, 2)):  # 10 px (half the window) inside the 128 x 96 frame
+            keep &= (p[:, 0] >= 10) & (p[:, 0] <= 117) & (p[:, 1] >= 10) & (p[:, 1] <= 85)
         expected = np.abs(p1.reshape(-1, 2)[keep] - p0.reshape(-1, 2)[keep]).mean(axis=0)
         out = feature_displacement(st, gt)
         assert out["dx_px"].item() == pytest.approx(expected[0], abs=1e-3)
@@ -234,39 +249,53 @@ class TestFeatureDisplacement:
 class TestResolutionPreservation:
     def test_identical_is_one(self, video):
         assert resolution_preservation(video, video).item() == 1.0
+        assert resolution_preservation(video, video, jpeg_quality=50).item() == 1.0
 
     def test_against_opencv_written_here(self, video):
         blurred = torch.from_numpy(np.stack([cv2.GaussianBlur(f.permute(1, 2, 0).numpy(), (7, 7), 2.0)
                                              for f in video])).permute(0, 3, 1, 2)
         crop = video[:, :, 8:88, 16:112]
 
-        def bytes_per_pixel(frame):
+        def bytes_per_pixel(frame, quality):
             image = (frame.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
             image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
-            ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+            ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
             return buf.size / (frame.shape[1] * frame.shape[2])
 
-        for st in (blurred, crop):
-            expected = np.mean([bytes_per_pixel(s) / bytes_per_pixel(g)
-                                for s, g in zip(st, video, strict=True)])
-            assert resolution_preservation(st, video).item() == pytest.approx(expected, rel=1e-6)
+        for quality in (90, 60):
+            for st in (blurred, crop):
+                expected = np.mean([bytes_per_pixel(s, quality) / bytes_per_pixel(g, quality)
+                                    for s, g in zip(st, video, strict=True)])
+                value = resolution_preservation(st, video, jpeg_quality=quality).item()
+                assert value == pytest.approx(expected, rel=1e-6)
         # Blur removes detail, so fewer bytes per pixel.
-        assert resolution_preservation(blurred, video).item() < 0.95
+        assert resolution_preservation(blurred, video).item() < 0.9
+
+    def test_upscaled_crop_loses_detail(self, video):
+        # A 2x upscale of the centre half has half the detail per pixel: ResPrev well below 1.
+        upscaled = torch.nn.functional.interpolate(video[:, :, 24:72, 32:96], size=(96, 128), mode="bilinear",
+                                                   align_corners=False)
+        assert resolution_preservation(upscaled, video).item() < 0.8
 
     def test_errors(self, video):
         with pytest.raises(ValueError):
             resolution_preservation(video, video[:-1])
-        with pytest.raises(ValueError):
-            resolution_preservation(video, video, compression=10)
+        with pytest.raises(ValueError, match="jpeg_quality"):
+            resolution_preservation(video, video, jpeg_quality=101)
+        with pytest.raises(TypeError, match="jpeg_quality"):
+            resolution_preservation(video, video, jpeg_quality=90.5)
         with pytest.raises(TypeError):
             resolution_preservation(video, video.to(torch.uint8))
+        with pytest.raises(ValueError, match="jpeg_quality"):
+            ResolutionPreservation(jpeg_quality=0)
 
     def test_metric_chunks_equal_functional(self, video):
         st = video[:, :, 4:90, 2:120]
-        metric = ResolutionPreservation()
-        for s, g in zip(st.split(4), video.split(4), strict=True):
-            metric.update(s, g)
-        torch.testing.assert_close(metric.compute(), resolution_preservation(st, video))
+        for quality in (90, 75):
+            metric = ResolutionPreservation(jpeg_quality=quality)
+            for s, g in zip(st.split(4), video.split(4), strict=True):
+                metric.update(s, g)
+            torch.testing.assert_close(metric.compute(), resolution_preservation(st, video, jpeg_quality=quality))
 
 
 class TestFinalResolution:

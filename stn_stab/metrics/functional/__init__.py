@@ -1,5 +1,6 @@
-"""Functional forms of the evaluation metrics (frames and camera paths in, values out)."""
+"""Functional forms of the evaluation metrics (frames, camera paths or files in, values out)."""
 
+from stn_stab.metrics.functional.motion_error import motion_parameter_error
 from stn_stab.metrics.functional.no_reference import (
     camera_path_from_homographies,
     cropping_ratio,
@@ -24,6 +25,7 @@ from stn_stab.metrics.functional.reference import (
     video_ssim_per_frame,
 )
 from stn_stab.metrics.functional.stab import low_frequency_energy_ratio, stab
+from stn_stab.metrics.functional.vmaf import find_vmaf_ffmpeg, vmaf, vmaf_available
 
 __all__ = [
     "camera_path_from_homographies",
@@ -36,9 +38,11 @@ __all__ = [
     "estimate_homographies",
     "feature_displacement",
     "final_resolution",
+    "find_vmaf_ffmpeg",
     "interframe_psnr",
     "interframe_transformation_fidelity",
     "low_frequency_energy_ratio",
+    "motion_parameter_error",
     "resolution_preservation",
     "stab",
     "stability_score",
@@ -47,4 +51,6 @@ __all__ = [
     "video_mse_per_frame",
     "video_ssim",
     "video_ssim_per_frame",
+    "vmaf",
+    "vmaf_available",
 ]

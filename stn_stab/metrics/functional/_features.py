@@ -17,6 +17,12 @@ from torch import Tensor
 LOWE_RATIO = 0.7
 #: A homography is only fitted to more matches than this (as in the reference metric code).
 MIN_MATCH_COUNT = 10
+#: RANSAC inlier threshold in pixels of ``cv2.findHomography`` (5.0 in the DIFRINT / StabNet metric code).
+RANSAC_REPROJ_THRESHOLD = 5.0
+#: Seed given to ``cv2.setRNGSeed`` before every ``cv2.findHomography``, so that fits repeat run to run.
+RANSAC_SEED = 0
+#: JPEG quality of the frames whose encoded size defines the resolution preservation (Eq. 3.5).
+JPEG_QUALITY = 90
 
 
 def check_video(video: Tensor, name: str) -> None:
@@ -66,11 +72,24 @@ def to_gray_uint8(frame: Tensor) -> np.ndarray:
     return np.ascontiguousarray(image[:, :, 0])
 
 
-def png_num_bytes(frame: Tensor, compression: int = 3) -> int:
-    """Size in bytes of the frame encoded losslessly as PNG (``cv2.imencode``, zlib level ``compression``)."""
-    ok, buffer = cv2.imencode(".png", to_uint8_image(frame), [cv2.IMWRITE_PNG_COMPRESSION, compression])
+def check_jpeg_quality(quality: int) -> None:
+    """Raise a typed error unless ``quality`` is an int JPEG quality in ``[1, 100]``."""
+    if isinstance(quality, bool) or not isinstance(quality, int):
+        raise TypeError(f"jpeg_quality must be an int, got {type(quality).__name__}.")
+    if not 1 <= quality <= 100:
+        raise ValueError(f"jpeg_quality must be in [1, 100], got {quality}.")
+
+
+def jpeg_num_bytes(frame: Tensor, quality: int = JPEG_QUALITY) -> int:
+    """Size in bytes of the frame encoded as JPEG at ``quality`` (``cv2.imencode(".jpg")``, in memory).
+
+    The frame is quantised to uint8 first (:func:`to_uint8_image`); OpenCV's encoder (libjpeg, 4:2:0 chroma
+    for colour frames, default Huffman tables) is deterministic, so equal frames give equal sizes.
+    """
+    check_jpeg_quality(quality)
+    ok, buffer = cv2.imencode(".jpg", to_uint8_image(frame), [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
-        raise RuntimeError("cv2.imencode failed to encode the frame as PNG.")
+        raise RuntimeError("cv2.imencode failed to encode the frame as JPEG.")
     return int(buffer.size)
 
 
@@ -83,28 +102,38 @@ def track_features(
     win_size: int = 21,
     max_level: int = 3,
     max_fb_error: float = 1.0,
+    border_margin: Optional[float] = None,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """Detect corners in ``ref_gray`` and track them into ``cur_gray`` with pyramidal Lucas-Kanade.
 
-    Corners come from ``cv2.goodFeaturesToTrack``; they are tracked forward with ``cv2.calcOpticalFlowPyrLK``
-    and back again, and a track is kept when both passes report ``status == 1`` and the point tracked back
-    lands less than ``max_fb_error`` pixels from where it started (forward-backward consistency).
+    Corners come from ``cv2.goodFeaturesToTrack`` (Shi-Tomasi). They are tracked forward with
+    ``cv2.calcOpticalFlowPyrLK`` and back again, and a track is kept only when
+
+    - both passes report ``status == 1``;
+    - the point tracked back lands less than ``max_fb_error`` pixels from where it started
+      (forward-backward consistency, which rejects features lost or matched to the wrong place);
+    - the feature lies at least ``border_margin`` pixels inside the frame both where it was detected and where
+      it was found: nearer the border part of the Lucas-Kanade window falls outside the image and the
+      estimate is biased (by a few hundredths of a pixel for a clean shift), or the content has left the frame.
 
     Args:
         ref_gray: ``(H, W)`` uint8 frame in which features are detected.
-        cur_gray: ``(H, W)`` uint8 frame into which they are tracked.
+        cur_gray: ``(H', W')`` uint8 frame into which they are tracked.
         max_corners: at most this many corners are detected.
         quality_level: minimal accepted corner quality relative to the best corner.
         min_distance: minimal distance in pixels between detected corners.
         win_size: side of the Lucas-Kanade search window in pixels.
         max_level: number of pyramid levels above the full-resolution one (``maxLevel`` in OpenCV).
         max_fb_error: forward-backward error threshold in pixels.
+        border_margin: smallest distance in pixels from a kept feature to the frame border; ``None`` for half
+            the window, ``win_size // 2``.
 
     Returns:
         ``(ref_points, cur_points)``, two ``(N, 2)`` float64 arrays of pixel ``(x, y)`` coordinates of the
         kept tracks in ``ref_gray`` and ``cur_gray``; ``N`` may be 0.
     """
     empty = np.zeros((0, 2), dtype=np.float64)
+    margin = float(win_size // 2) if border_margin is None else float(border_margin)
     ref_points = cv2.goodFeaturesToTrack(ref_gray, maxCorners=max_corners, qualityLevel=quality_level,
                                          minDistance=min_distance)
     if ref_points is None or len(ref_points) == 0:
@@ -117,12 +146,21 @@ def track_features(
     }
     cur_points, status, _ = cv2.calcOpticalFlowPyrLK(ref_gray, cur_gray, ref_points, None, **lk_params)
     back_points, back_status, _ = cv2.calcOpticalFlowPyrLK(cur_gray, ref_gray, cur_points, None, **lk_params)
-    fb_error = np.linalg.norm((back_points - ref_points).reshape(-1, 2), axis=1)
+    ref_flat = ref_points.reshape(-1, 2).astype(np.float64)
+    cur_flat = cur_points.reshape(-1, 2).astype(np.float64)
+    fb_error = np.linalg.norm(back_points.reshape(-1, 2) - ref_flat, axis=1)
     keep = (status.reshape(-1) == 1) & (back_status.reshape(-1) == 1) & (fb_error < max_fb_error)
+    keep &= _inside(ref_flat, ref_gray.shape, margin) & _inside(cur_flat, cur_gray.shape, margin)
     if not keep.any():
         return empty, empty
-    return (ref_points.reshape(-1, 2)[keep].astype(np.float64),
-            cur_points.reshape(-1, 2)[keep].astype(np.float64))
+    return ref_flat[keep], cur_flat[keep]
+
+
+def _inside(points: np.ndarray, shape: Tuple[int, ...], margin: float) -> np.ndarray:
+    """``(N,)`` mask of the ``(x, y)`` points at least ``margin`` px inside a frame of ``shape[:2] = (H, W)``."""
+    height, width = shape[0], shape[1]
+    return ((points[:, 0] >= margin) & (points[:, 0] <= width - 1 - margin)
+            & (points[:, 1] >= margin) & (points[:, 1] <= height - 1 - margin))
 
 
 def resolve_detector(detector: str) -> str:
@@ -141,18 +179,30 @@ def resolve_detector(detector: str) -> str:
 class HomographyEstimator:
     """Fit homographies between grey frames from matched SIFT or ORB features and RANSAC.
 
-    Features are matched with a brute-force matcher and Lowe's ratio test (``LOWE_RATIO``); with more
-    than ``MIN_MATCH_COUNT`` good matches ``cv2.findHomography`` (RANSAC) fits ``dst_homo_src``, the 3x3
-    matrix with ``x_dst ~ dst_homo_src @ x_src`` in pixel coordinates.
+    Features are matched with a brute-force matcher (2 nearest neighbours) and Lowe's ratio test
+    (``LOWE_RATIO`` = 0.7); with more than ``MIN_MATCH_COUNT`` good matches ``cv2.findHomography``
+    (``cv2.RANSAC``, inlier threshold ``ransac_reproj_threshold``, 5 px by default as in the DIFRINT / StabNet
+    metric code) fits ``dst_homo_src``, the 3x3 matrix with ``x_dst ~ dst_homo_src @ x_src`` in pixel
+    coordinates. ``cv2.setRNGSeed(ransac_seed)`` runs before every fit, so the result does not depend on
+    what used OpenCV's global generator before. (OpenCV's ``cv2.RANSAC`` also draws its samples from a
+    generator of its own with a fixed seed; the explicit seed keeps the fits repeatable should that change.)
+    Detection (SIFT / ORB) and brute-force matching are deterministic.
 
     Args:
         detector: ``"sift"``, ``"orb"`` or ``"auto"`` (SIFT when available).
         ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+        ransac_seed: seed of OpenCV's generator, set before each ``cv2.findHomography``.
     """
 
-    def __init__(self, detector: str = "auto", ransac_reproj_threshold: float = 3.0) -> None:
+    def __init__(
+        self, detector: str = "auto", ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD,
+        ransac_seed: int = RANSAC_SEED,
+    ) -> None:
+        if ransac_reproj_threshold <= 0.0:
+            raise ValueError(f"ransac_reproj_threshold must be > 0 pixels, got {ransac_reproj_threshold}.")
         self.detector = resolve_detector(detector)
         self.ransac_reproj_threshold = float(ransac_reproj_threshold)
+        self.ransac_seed = int(ransac_seed)
         if self.detector == "sift":
             self._features = cv2.SIFT_create()
             self._matcher = cv2.BFMatcher(cv2.NORM_L2)
@@ -182,6 +232,7 @@ class HomographyEstimator:
             return None
         src_matched = src_points[[m.queryIdx for m in good]].reshape(-1, 1, 2)
         dst_matched = dst_points[[m.trainIdx for m in good]].reshape(-1, 1, 2)
+        cv2.setRNGSeed(self.ransac_seed)
         dst_homo_src, _ = cv2.findHomography(src_matched, dst_matched, cv2.RANSAC,
                                              self.ransac_reproj_threshold)
         if dst_homo_src is None or not np.isfinite(dst_homo_src).all() or abs(dst_homo_src[2, 2]) < 1e-12:

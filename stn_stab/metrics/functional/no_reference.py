@@ -2,8 +2,10 @@
 
 These are the cropping ratio, distortion value and stability score used by StabNet, DUT, DIFRINT and most
 learning-based stabilisers (their evaluation code derives from DIFRINT's ``metrics.py``), plus the
-interframe transformation fidelity (ITF). Homographies are fitted with OpenCV (SIFT when available, else
-ORB; Lowe ratio 0.7; ``cv2.findHomography`` RANSAC with a 3 px threshold). The ``*_from_homographies`` /
+interframe transformation fidelity (ITF). Homographies are fitted with OpenCV as in that code: SIFT (ORB
+only when OpenCV lacks SIFT, or when asked for), brute-force 2-NN matching with Lowe's ratio 0.7, more than
+10 good matches, ``cv2.findHomography`` RANSAC with a 5 px threshold and a fixed seed (``cv2.setRNGSeed(0)``
+before each fit, so that a video scores the same on every run). The ``*_from_homographies`` /
 ``*_from_path`` functions hold the maths in plain differentiable torch (``torch.jit.script``-able); the
 video-level functions add the (non-differentiable) OpenCV estimation in front.
 
@@ -21,6 +23,7 @@ from torch import Tensor
 from torchmetrics.functional.image import peak_signal_noise_ratio
 
 from stn_stab.metrics.functional._features import (
+    RANSAC_REPROJ_THRESHOLD,
     HomographyEstimator,
     check_same_length,
     check_video,
@@ -86,9 +89,12 @@ def camera_path_from_homographies(next_homo_cur: Tensor) -> Tensor:
 
     ``t_homo_0 = next_homo_cur[t - 1] @ ... @ next_homo_cur[0]`` maps frame 0 to frame ``t``; from it the
     path takes the translation ``(tx, ty)`` in pixels (``t_homo_0[:2, 2]`` after normalising ``[2, 2]`` to 1)
-    and the rotation ``atan2(h10, h00)`` in degrees, as the reference code does. Frame 0 gets the identity,
-    so the path has one sample per frame. (DIFRINT multiplies the steps in the opposite order and has no
-    frame-0 sample; for the near-translations between consecutive frames the scores barely differ.)
+    and the true rotation angle ``atan2(h10, h00)`` in degrees, as the DIFRINT code does (copies that take
+    ``atan(h10 / h11)``, ``atan2(h00, h10)`` or radians give other numbers for the same motion; the energy ratio
+    only depends on the angle's shape over time, so radians vs degrees matters only through ``eps``). Frame 0
+    gets the identity, so the path has one sample per frame. (DIFRINT multiplies the steps in the opposite
+    order and has no frame-0 sample; for the near-translations between consecutive frames the scores barely
+    differ.)
 
     Args:
         next_homo_cur: ``(T - 1, 3, 3)`` homographies from output frame ``t`` to frame ``t + 1``.
@@ -113,12 +119,14 @@ def camera_path_from_homographies(next_homo_cur: Tensor) -> Tensor:
 def stability_score_from_path(path: Tensor, num_low: int = 5, eps: float = 1e-6) -> Dict[str, Tensor]:
     """Stability scores of a ``(tx, ty, angle)`` path: low-frequency energy fractions, higher = more stable.
 
-    Each column is scored with :func:`~stn_stab.metrics.functional.stab.low_frequency_energy_ratio` (energy
-    of frequencies 1..5, i.e. the "2nd to 6th" with DC excluded, over the non-DC one-sided spectrum). The
-    translation score is the mean of the x and y scores (DIFRINT scores the magnitude ``sqrt(tx^2 + ty^2)``
-    instead; per-axis scores keep a pan in x from hiding shake in y). The video score follows Liu et al.:
-    the minimum of the translation and rotation scores; ``average`` is their mean, the "Avg" that
-    DIFRINT-derived tables report.
+    Each 1-D signal is scored with :func:`~stn_stab.metrics.functional.stab.low_frequency_energy_ratio`:
+    energy of frequencies 1..5, i.e. the "2nd to 6th" with DC excluded, over the non-DC one-sided spectrum.
+    As in the DIFRINT code, from which the deep-stabilisation papers' numbers come, the translation signal
+    is the magnitude ``sqrt(tx^2 + ty^2)`` of the accumulated translation and the rotation signal the
+    accumulated angle. Two video scores are reported: ``stability``, the minimum of the translation and
+    rotation scores (Liu et al. 2013), and ``stability_mean``, their mean (the "Avg" of DIFRINT-derived
+    tables). ``translation_x`` / ``translation_y`` score ``tx`` and ``ty`` separately, a diagnostic that a
+    pan along one axis cannot mask (the magnitude of a large pan in x hides shake in y).
 
     Args:
         path: ``(T, 3)`` path from :func:`camera_path_from_homographies`, ``T >= 3``.
@@ -127,26 +135,35 @@ def stability_score_from_path(path: Tensor, num_low: int = 5, eps: float = 1e-6)
             counts as perfectly stable.
 
     Returns:
-        Dict of scalar tensors in ``(0, 1]``: ``stability`` (the video score), ``translation``, ``rotation``,
-        ``translation_x``, ``translation_y``, ``average``.
+        Dict of scalar tensors in ``(0, 1]``: ``stability`` (min of translation and rotation),
+        ``stability_mean`` (their mean), ``translation``, ``rotation``, ``translation_x``, ``translation_y``.
+        Differentiable in ``path``.
     """
+    if not path.is_floating_point():
+        raise TypeError(f"path must be a floating point tensor, got {path.dtype}.")
     if path.dim() != 2 or path.shape[-1] != 3:
         raise ValueError(f"path must have shape (T, 3), got {list(path.shape)}.")
-    ratios = low_frequency_energy_ratio(path, num_low=num_low, eps=eps)
-    translation = 0.5 * (ratios[0] + ratios[1])
-    rotation = ratios[2]
+    # vector_norm's gradient is 0 at the origin (frame 0 of the path), where sqrt's would be NaN.
+    magnitude = torch.linalg.vector_norm(path[:, :2], dim=-1)
+    signals = torch.stack([magnitude, path[:, 2], path[:, 0], path[:, 1]], dim=-1)
+    ratios = low_frequency_energy_ratio(signals, num_low=num_low, eps=eps)
+    translation = ratios[0]
+    rotation = ratios[1]
     return {
         "stability": torch.minimum(translation, rotation),
+        "stability_mean": 0.5 * (translation + rotation),
         "translation": translation,
         "rotation": rotation,
-        "translation_x": ratios[0],
-        "translation_y": ratios[1],
-        "average": 0.5 * (translation + rotation),
+        "translation_x": ratios[2],
+        "translation_y": ratios[3],
     }
 
 
 def estimate_homographies(
-    unstable: Tensor, stabilized: Tensor, detector: str = "auto", ransac_reproj_threshold: float = 3.0
+    unstable: Tensor,
+    stabilized: Tensor,
+    detector: str = "auto",
+    ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD,
 ) -> Tuple[Tensor, Tensor]:
     """Fit ``out_homo_in`` for every frame pair of an unstable input and its stabilised output.
 
@@ -157,7 +174,7 @@ def estimate_homographies(
         unstable: ``(T, C, H, W)`` float input video in ``[0, 1]``.
         stabilized: ``(T, C, H', W')`` float output video in ``[0, 1]``.
         detector: ``"sift"``, ``"orb"`` or ``"auto"``.
-        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels (5, as in the DIFRINT / StabNet code).
 
     Returns:
         ``(out_homo_in, valid)``: ``(T, 3, 3)`` float64 homographies (identity where the fit failed) and a
@@ -183,14 +200,14 @@ def estimate_homographies(
 
 
 def estimate_consecutive_homographies(
-    video: Tensor, detector: str = "auto", ransac_reproj_threshold: float = 3.0
+    video: Tensor, detector: str = "auto", ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD
 ) -> Tuple[Tensor, Tensor]:
     """Fit ``next_homo_cur`` between every pair of consecutive frames of a video.
 
     Args:
         video: ``(T, C, H, W)`` float video in ``[0, 1]``.
         detector: ``"sift"``, ``"orb"`` or ``"auto"``.
-        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels (5, as in the DIFRINT / StabNet code).
 
     Returns:
         ``(next_homo_cur, valid)``: ``(T - 1, 3, 3)`` float64 homographies (identity where the fit failed,
@@ -222,7 +239,10 @@ def _masked_mean_min(values: Tensor, valid: Tensor) -> Tuple[Tensor, Tensor]:
 
 
 def cropping_ratio(
-    stabilized: Tensor, unstable: Tensor, detector: str = "auto", ransac_reproj_threshold: float = 3.0
+    stabilized: Tensor,
+    unstable: Tensor,
+    detector: str = "auto",
+    ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD,
 ) -> Dict[str, Tensor]:
     """Cropping ratio of a stabilised video against its unstable input (Liu et al. 2013).
 
@@ -234,7 +254,7 @@ def cropping_ratio(
         stabilized: ``(T, C, H', W')`` float output video in ``[0, 1]``.
         unstable: ``(T, C, H, W)`` float input video in ``[0, 1]``.
         detector: ``"sift"``, ``"orb"`` or ``"auto"``.
-        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels (5, as in the DIFRINT / StabNet code).
 
     Returns:
         Dict of scalar tensors: ``cropping_ratio`` (mean), ``cropping_ratio_min``, ``num_failed`` (int64,
@@ -250,7 +270,10 @@ def cropping_ratio(
 
 
 def distortion_value(
-    stabilized: Tensor, unstable: Tensor, detector: str = "auto", ransac_reproj_threshold: float = 3.0
+    stabilized: Tensor,
+    unstable: Tensor,
+    detector: str = "auto",
+    ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD,
 ) -> Dict[str, Tensor]:
     """Distortion value of a stabilised video against its unstable input (Liu et al. 2013).
 
@@ -262,7 +285,7 @@ def distortion_value(
         stabilized: ``(T, C, H', W')`` float output video in ``[0, 1]``.
         unstable: ``(T, C, H, W)`` float input video in ``[0, 1]``.
         detector: ``"sift"``, ``"orb"`` or ``"auto"``.
-        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels (5, as in the DIFRINT / StabNet code).
 
     Returns:
         Dict of scalar tensors: ``distortion`` (min), ``distortion_mean``, ``num_failed`` (int64).
@@ -281,7 +304,7 @@ def stability_score(
     num_low: int = 5,
     eps: float = 1e-6,
     detector: str = "auto",
-    ransac_reproj_threshold: float = 3.0,
+    ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD,
 ) -> Dict[str, Tensor]:
     """Stability score of a stabilised video (Liu et al. 2013); needs only the output.
 
@@ -296,7 +319,7 @@ def stability_score(
         num_low: number of low frequencies.
         eps: energy regulariser, see :func:`stability_score_from_path`.
         detector: ``"sift"``, ``"orb"`` or ``"auto"``.
-        ransac_reproj_threshold: RANSAC inlier threshold in pixels.
+        ransac_reproj_threshold: RANSAC inlier threshold in pixels (5, as in the DIFRINT / StabNet code).
 
     Returns:
         The dict of :func:`stability_score_from_path` plus ``num_failed`` (int64, consecutive pairs whose

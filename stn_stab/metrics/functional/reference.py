@@ -9,7 +9,7 @@ function giving additive per-video statistics and a ``_compute`` function turnin
 that the classes in :mod:`stn_stab.metrics.reference` can stream a video chunk by chunk.
 """
 
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 import torch
@@ -18,9 +18,11 @@ from torchmetrics.functional.image import structural_similarity_index_measure
 from torchmetrics.functional.regression import mean_squared_error
 
 from stn_stab.metrics.functional._features import (
+    JPEG_QUALITY,
+    check_jpeg_quality,
     check_same_length,
     check_video,
-    png_num_bytes,
+    jpeg_num_bytes,
     to_gray_uint8,
     track_features,
 )
@@ -162,6 +164,7 @@ def _feature_displacement_update(
     win_size: int = 21,
     max_level: int = 3,
     max_fb_error: float = 1.0,
+    border_margin: Optional[float] = None,
 ) -> Dict[str, Tensor]:
     """Additive statistics of the feature displacement over the frames of a chunk (float64, CPU)."""
     _check_pair(stabilized, ground_truth)
@@ -172,7 +175,7 @@ def _feature_displacement_update(
         gt_points, st_points = track_features(
             to_gray_uint8(gt_frame), to_gray_uint8(st_frame), max_corners=max_corners,
             quality_level=quality_level, min_distance=min_distance, win_size=win_size, max_level=max_level,
-            max_fb_error=max_fb_error)
+            max_fb_error=max_fb_error, border_margin=border_margin)
         if len(gt_points) == 0:
             continue
         mean_abs = np.abs(st_points - gt_points).mean(axis=0)
@@ -213,15 +216,21 @@ def feature_displacement(
     win_size: int = 21,
     max_level: int = 3,
     max_fb_error: float = 1.0,
+    border_margin: Optional[float] = None,
 ) -> Dict[str, Tensor]:
     """Mean distance between features of ground-truth and stabilised frames, Eq. 3.3 / 3.4.
 
-    In each ground-truth frame ``F_gt_i`` up to ``max_corners`` corners are detected
-    (``cv2.goodFeaturesToTrack`` on the grey uint8 frame) and tracked into ``F_st_i`` with pyramidal
-    Lucas-Kanade (window ``win_size``, ``max_level`` extra levels); tracks whose status is not 1 or whose
-    forward-backward error is at least ``max_fb_error`` pixels are dropped. Per frame the mean over tracks of
-    ``|x_st - x_gt|`` and ``|y_st - y_gt|`` (pixels) is taken, then the mean over frames. Frames without any
-    valid track are skipped and counted.
+    In each ground-truth frame ``F_gt_i`` up to ``max_corners`` Shi-Tomasi corners are detected
+    (``cv2.goodFeaturesToTrack`` on the grey uint8 frame) and found in ``F_st_i`` with pyramidal
+    Lucas-Kanade (window ``win_size``, ``max_level`` extra levels, which reaches displacements of tens of
+    pixels). To make the measure robust, a track is dropped unless both the forward and the backward
+    (stabilised -> ground truth) pass succeed, the point tracked back lands within ``max_fb_error`` pixels of
+    the detected one (forward-backward check: lost or mismatched features fail it), and the feature lies at
+    least ``border_margin`` pixels (half the window by default) inside both frames, where the window sees
+    only image content (see :func:`~stn_stab.metrics.functional._features.track_features`). A known integer
+    shift is then measured to about 0.01 px. Per frame the mean over tracks of ``|x_st - x_gt|`` and
+    ``|y_st - y_gt|`` (pixels) is taken, then the mean over frames. Frames without any valid track are skipped
+    and counted.
 
     Normalisation: ``D_f(x)`` divides the x (horizontal) distance by the frame **width** and ``D_f(y)`` the y
     (vertical) distance by the frame **height**. (The thesis calls the width ``y_fr`` and the height ``x_fr``
@@ -229,13 +238,16 @@ def feature_displacement(
 
     Args:
         stabilized: ``(T, C, H, W)`` float video in ``[0, 1]``.
-        ground_truth: ``(T, C, H, W)`` float video in ``[0, 1]`` of the same shape.
+        ground_truth: ``(T, C, H, W)`` float video in ``[0, 1]`` of the same shape (crop with
+            :func:`center_crop_to_match` first when the sizes differ).
         max_corners: ``maxCorners`` of ``cv2.goodFeaturesToTrack``.
         quality_level: ``qualityLevel`` of ``cv2.goodFeaturesToTrack``.
         min_distance: ``minDistance`` of ``cv2.goodFeaturesToTrack`` in pixels.
         win_size: Lucas-Kanade window side in pixels.
         max_level: Lucas-Kanade pyramid levels above full resolution.
         max_fb_error: forward-backward consistency threshold in pixels.
+        border_margin: smallest distance in pixels of a kept feature to the frame border, ``None`` for
+            ``win_size // 2``.
 
     Returns:
         Dict of scalar tensors: ``dx`` = D_f(x) and ``dy`` = D_f(y) (fractions of the width / height),
@@ -244,46 +256,55 @@ def feature_displacement(
     """
     stats = _feature_displacement_update(stabilized, ground_truth, max_corners=max_corners,
                                          quality_level=quality_level, min_distance=min_distance,
-                                         win_size=win_size, max_level=max_level, max_fb_error=max_fb_error)
+                                         win_size=win_size, max_level=max_level, max_fb_error=max_fb_error,
+                                         border_margin=border_margin)
     out = _feature_displacement_compute(**stats)
     return {k: v.to(stabilized.device, stabilized.dtype) if v.is_floating_point() else v.to(stabilized.device)
             for k, v in out.items()}
 
 
 def _resolution_preservation_update(
-    stabilized: Tensor, ground_truth: Tensor, compression: int = 3
+    stabilized: Tensor, ground_truth: Tensor, jpeg_quality: int = JPEG_QUALITY
 ) -> Tuple[Tensor, Tensor]:
     """Sum over frames of the ResPrev ratio and the frame count (float64 / int64, CPU)."""
     _check_pair(stabilized, ground_truth, same_size=False)
-    if not 0 <= compression <= 9:
-        raise ValueError(f"compression must be a PNG zlib level in [0, 9], got {compression}.")
+    check_jpeg_quality(jpeg_quality)
     st_pixels = stabilized.shape[-2] * stabilized.shape[-1]
     gt_pixels = ground_truth.shape[-2] * ground_truth.shape[-1]
     total = 0.0
     for st_frame, gt_frame in zip(stabilized, ground_truth, strict=True):
-        total += (png_num_bytes(st_frame, compression) / st_pixels) / (png_num_bytes(gt_frame, compression)
-                                                                        / gt_pixels)
+        total += ((jpeg_num_bytes(st_frame, jpeg_quality) / st_pixels)
+                  / (jpeg_num_bytes(gt_frame, jpeg_quality) / gt_pixels))
     return torch.tensor(total, dtype=torch.float64), torch.tensor(stabilized.shape[0], dtype=torch.int64)
 
 
-def resolution_preservation(stabilized: Tensor, ground_truth: Tensor, compression: int = 3) -> Tensor:
+def resolution_preservation(
+    stabilized: Tensor, ground_truth: Tensor, jpeg_quality: int = JPEG_QUALITY
+) -> Tensor:
     """Resolution preservation, Eq. 3.5: ``R_P = 1/n sum_i (F_st / P_st)_i / (F_gt / P_gt)_i``.
 
     ``F`` is the size in bytes of a frame and ``P`` its number of pixels. The thesis measured the size of the
-    extracted frame files; here each frame is quantised to uint8 and encoded losslessly in memory as PNG
-    (``cv2.imencode``, zlib level ``compression``), which makes the value independent of how the videos were
-    stored. Bytes per pixel drop when the content is blurred or upscaled from a crop, so values below 1 flag
-    lost detail. The two videos may have different frame sizes (only the frame count must agree).
+    extracted frame files; here each frame is quantised to uint8 and encoded in memory as JPEG at the fixed
+    quality ``jpeg_quality`` (``cv2.imencode(".jpg")``, default 90), which makes the value independent of how
+    the videos were stored. At a fixed quality a JPEG spends its bytes on detail (high-frequency DCT
+    coefficients), so bytes per pixel drop when the output is blurred or upscaled from a crop: values below 1
+    flag lost detail, 1 means as much detail per pixel as the ground truth. The two videos may have different
+    frame sizes (only the frame count must agree); :func:`stn_stab.metrics.evaluate_video_pair` first
+    centre-crops the ground truth to the output size where it is larger, so that both show the same region.
 
     Args:
         stabilized: ``(T, C, H_st, W_st)`` float video in ``[0, 1]``.
         ground_truth: ``(T, C, H_gt, W_gt)`` float video in ``[0, 1]``.
-        compression: PNG zlib compression level in ``[0, 9]``.
+        jpeg_quality: JPEG quality in ``[1, 100]`` (``cv2.IMWRITE_JPEG_QUALITY``).
 
     Returns:
         Scalar tensor (dtype/device of ``stabilized``); exactly 1 for identical videos. Not differentiable.
+
+    Raises:
+        TypeError: a video is not a float tensor, or ``jpeg_quality`` is not an int.
+        ValueError: bad video shapes, different frame counts, or ``jpeg_quality`` outside ``[1, 100]``.
     """
-    total, count = _resolution_preservation_update(stabilized, ground_truth, compression)
+    total, count = _resolution_preservation_update(stabilized, ground_truth, jpeg_quality)
     return (total / count).to(stabilized.device, stabilized.dtype)
 
 
