@@ -53,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-videos", type=int, default=None, help="use only the first N videos")
     parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each video")
     parser.add_argument("--batch-size", type=int, default=16, help="frames per batch (16)")
-    parser.add_argument("--refine", type=int, default=1, help="iterative refinement steps of the STN (1)")
+    parser.add_argument("--refine", type=int, default=0, help="network refinement steps per pair (0, as stabilize)")
     parser.add_argument("--weights", default=None, help="localisation weights (default: the shipped ones)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of internal errors")
