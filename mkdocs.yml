@@ -32,7 +32,10 @@ nav:
   - Stabilising videos: stabilising.md
   - Embedding and export: embedding.md
   - Training: training.md
-  - Evaluation: evaluation.md
+  - Datasets (Algorithm 1): dataset.md
+  - Metrics: evaluation.md
+  - Evaluating on a dataset: evaluate.md
+  - Filter selection: filter_selection.md
   - Benchmarks: benchmarks.md
   - Smoothing units: smoothing_units.md
   - API reference: api.md
