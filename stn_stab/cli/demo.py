@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from stn_stab.cli import stabilize
+from stn_stab.cli._command import EXIT_BAD_INPUT, EXIT_OK
 from stn_stab.data.procedural import render_scene_video
 from stn_stab.data.synthetic_video import make_unsteady_video
 from stn_stab.io import AtomicOutputFile, VideoReader
@@ -125,19 +126,19 @@ def run(args: argparse.Namespace) -> int:
         write_clip(os.path.join(args.out_dir, "ground_truth.mp4"), pair.ground_truth, with_audio=False)
     except (OSError, ValueError, av.error.FFmpegError) as err:
         print(f"stn-stab: error: {' '.join(str(err).split())}", file=sys.stderr)
-        return stabilize.EXIT_BAD_INPUT
+        return EXIT_BAD_INPUT
     argv = [shaky_path, "-o", out_path, "--device", args.device, "--batch-size", str(args.batch_size)]
     argv += (["--method", args.method] if args.method else []) + (["--quiet"] if args.quiet else [])
     parser = argparse.ArgumentParser()
     stabilize.add_arguments(parser)
     code = stabilize.run(parser.parse_args(argv))
-    if code != stabilize.EXIT_OK:
+    if code != EXIT_OK:
         return code
     score = scores(shaky_path, out_path, pair.ground_truth)
     print(f"demo: SSIM to ground truth: shaky {score['ssim'][0]:.3f} -> stabilised {score['ssim'][1]:.3f}  "
           f"({out_path})")
     print(f"demo: interframe PSNR (ITF): shaky {score['itf'][0]:.2f} dB -> stabilised {score['itf'][1]:.2f} dB")
-    return stabilize.EXIT_OK
+    return EXIT_OK
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -15,10 +15,12 @@ import sys
 import warnings
 from typing import List, Optional
 
+from stn_stab.cli._command import (
+    EXIT_OK,
+    run_reporting_errors,
+)
 from stn_stab.evaluation.runner import DEFAULT_METHODS, EvaluationSettings, evaluate_dataset, resolve_methods
 from stn_stab.io import VideoError
-
-EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,9 +55,6 @@ def command_line(args: argparse.Namespace) -> str:
     return shlex.join(parts)
 
 
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return text if text else type(err).__name__
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,27 +63,19 @@ def run(args: argparse.Namespace) -> int:
     Returns:
         The exit code: 0, 2 (bad input or arguments), 1 (internal error) or 130 (interrupted).
     """
-    try:
-        methods = resolve_methods(list(args.methods))
+    def evaluate() -> dict:
         settings = EvaluationSettings(
-            dataset=args.dataset, out=args.out, methods=methods, peers=args.peers, max_videos=args.max_videos,
-            threads=args.threads, in_process=args.in_process, keep_videos=args.keep_videos, quiet=args.quiet,
-            detector=args.detector, command=command_line(args))
+            dataset=args.dataset, out=args.out, methods=resolve_methods(list(args.methods)), peers=args.peers,
+            max_videos=args.max_videos, threads=args.threads, in_process=args.in_process,
+            keep_videos=args.keep_videos, quiet=args.quiet, detector=args.detector, command=command_line(args))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # library chatter (torch, kornia) is not the user's concern
-            results = evaluate_dataset(settings)
-    except (VideoError, OSError, ValueError) as err:
-        print(f"stn-stab: error: {_one_line(err)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("stn-stab: interrupted; the report was not written", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except Exception as err:
-        if args.debug:
-            raise
-        print(f"stn-stab: internal error: {type(err).__name__}: {_one_line(err)} (rerun with --debug for the "
-              "traceback)", file=sys.stderr)
-        return EXIT_INTERNAL
+            return evaluate_dataset(settings)
+
+    results, code = run_reporting_errors(evaluate, (VideoError, OSError, ValueError), args.debug,
+                                         "interrupted; the report was not written")
+    if results is None:
+        return code
     if not args.quiet:
         num_runs = sum(len(v["methods"]) for v in results["videos"])
         failed = sum(r["status"] == "failed" for v in results["videos"] for r in v["methods"].values())

@@ -14,13 +14,13 @@ read; on any error nothing of the dataset is left behind.
 import argparse
 import math
 import sys
-import warnings
 from typing import List, Optional, Tuple
 
+from stn_stab.cli._command import (
+    run_reporting_errors,
+)
 from stn_stab.data.dataset import PROCEDURAL_PATTERN, DatasetError, DatasetVideo, make_dataset
 from stn_stab.io.errors import VideoError
-
-EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 def _size(text: str) -> Tuple[int, int]:
@@ -73,9 +73,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of internal errors")
 
 
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return text if text else type(err).__name__
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -128,32 +125,10 @@ def run(args: argparse.Namespace) -> int:
     Returns:
         The exit code: 0, 2 (bad input or arguments), 1 (internal error) or 130 (interrupted).
     """
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RuntimeWarning)
-        try:
-            videos: Optional[List[DatasetVideo]] = build(args)
-            code = EXIT_OK
-        except (VideoError, DatasetError, OSError, ValueError) as err:
-            videos, code = None, EXIT_BAD_INPUT
-            message = f"stn-stab: error: {_one_line(err)}"
-        except KeyboardInterrupt:
-            videos, code = None, EXIT_INTERRUPTED
-            message = "stn-stab: interrupted; no dataset written"
-        except Exception as err:
-            if args.debug:
-                raise
-            videos, code = None, EXIT_INTERNAL
-            message = (f"stn-stab: internal error: {type(err).__name__}: {_one_line(err)} "
-                       "(rerun with --debug for the traceback)")
+    videos, code = run_reporting_errors(lambda: build(args), (VideoError, DatasetError, OSError, ValueError),
+                                        args.debug, "interrupted; no dataset written")
     if videos is None:
-        print(message, file=sys.stderr)
         return code
-    seen = set()
-    for warning in caught:
-        text = _one_line(warning.message)
-        if text not in seen:
-            seen.add(text)
-            print(f"stn-stab: warning: {text}", file=sys.stderr)
     if not args.quiet:
         frames = sum(v.num_frames for v in videos)
         counts: dict = {}

@@ -14,11 +14,14 @@ import argparse
 import math
 import os
 import sys
-import warnings
 from typing import List, Optional
 
 from tqdm import tqdm
 
+from stn_stab.cli._command import (
+    one_line,
+    run_reporting_errors,
+)
 from stn_stab.io import VideoError
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.selection.candidates import SELECTION_SYSTEMS, table_7_1_candidates
@@ -26,7 +29,6 @@ from stn_stab.selection.ranking import DEFAULT_ALPHA
 from stn_stab.selection.report import summarize_dataset, summarize_video, write_report
 from stn_stab.selection.sweep import SSIM_MODES, VideoSweep, sweep_video
 
-EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 DEFAULT_OUT = "select_filter_report"
 MOTIONS = ("estimated", "true")
 
@@ -59,9 +61,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of internal errors")
 
 
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return text if text else type(err).__name__
 
 
 def _systems(text: str) -> List[str]:
@@ -106,7 +105,7 @@ def _load_estimator(args: argparse.Namespace) -> MotionEstimator:
     try:
         return MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights)
     except (FileNotFoundError, ValueError) as err:
-        raise SelectFilterError(f"--weights: {_one_line(err)}") from None
+        raise SelectFilterError(f"--weights: {one_line(err)}") from None
     except Exception as err:  # unpickling errors, another architecture
         raise SelectFilterError(f"cannot load the weights: not a stn_stab localisation checkpoint "
                                 f"({type(err).__name__})") from None
@@ -158,28 +157,11 @@ def select_filter(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Run with parsed arguments; every error is one ``stn-stab: ...`` line on stderr. Returns the exit code."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RuntimeWarning)
-        try:
-            summary = select_filter(args)
-            code = EXIT_OK
-        except (VideoError, SelectFilterError, OSError, ValueError) as err:
-            summary, code = None, EXIT_BAD_INPUT
-            message = f"stn-stab: error: {_one_line(err)}"
-        except KeyboardInterrupt:
-            summary, code = None, EXIT_INTERRUPTED
-            message = "stn-stab: interrupted; no report written"
-        except Exception as err:
-            if args.debug:
-                raise
-            summary, code = None, EXIT_INTERNAL
-            message = (f"stn-stab: internal error: {type(err).__name__}: {_one_line(err)} "
-                       "(rerun with --debug for the traceback)")
+    summary, code = run_reporting_errors(lambda: select_filter(args),
+                                         (VideoError, SelectFilterError, OSError, ValueError), args.debug,
+                                         "interrupted; no report written")
     if summary is None:
-        print(message, file=sys.stderr)
         return code
-    for text in dict.fromkeys(_one_line(w.message) for w in caught):
-        print(f"stn-stab: warning: {text}", file=sys.stderr)
     if not args.quiet:
         for system in summary["systems"]:
             comp = summary["comparison"][system]["auto_vs_default"]

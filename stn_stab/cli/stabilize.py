@@ -24,6 +24,10 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
+from stn_stab.cli._command import (
+    one_line,
+    run_reporting_errors,
+)
 from stn_stab.io import AtomicOutputFile, VideoError, VideoReader, VideoWriter, check_output_path, probe_video
 from stn_stab.io.prefetch import prefetch
 from stn_stab.motion.estimator import MotionEstimator
@@ -34,7 +38,6 @@ from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer
 
 MIN_SIZE = 32  # smaller frames carry too little detail for the 160x120 network
 FALLBACK_FPS = 30.0  # for files that state no usable frame rate (the timestamps are kept anyway)
-EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 TRANSFORMS_EXTENSIONS = (".json", ".csv")
 PLOT_EXTENSIONS = (".png",)
 
@@ -66,9 +69,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of internal errors")
 
 
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return text if text else type(err).__name__
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -117,7 +117,7 @@ def _device(name: str) -> torch.device:
     try:
         device = torch.device(name)
     except (RuntimeError, ValueError) as err:
-        raise StabilizeError(f"--device {name}: {_one_line(err)}") from None
+        raise StabilizeError(f"--device {name}: {one_line(err)}") from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise StabilizeError(f"--device {name}: CUDA is not available on this machine")
     if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
@@ -144,7 +144,7 @@ def _load_estimator(args: argparse.Namespace) -> MotionEstimator:
     try:
         return MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights)
     except (FileNotFoundError, ValueError) as err:  # no file, or another format
-        raise StabilizeError(f"--weights: {_one_line(err)}") from None
+        raise StabilizeError(f"--weights: {one_line(err)}") from None
     except Exception as err:  # torch.load's unpickling errors, a different architecture...
         raise StabilizeError(f"cannot load {where}: not a stn_stab localisation checkpoint "
                              f"({type(err).__name__})") from None
@@ -302,7 +302,7 @@ def stabilize_file(args: argparse.Namespace) -> dict:
                                                     estimator=estimator, crop_ratio=args.crop)
         out_h, out_w = module.output_size(info.height, info.width)
     except ValueError as err:
-        raise StabilizeError(_one_line(err)) from None
+        raise StabilizeError(one_line(err)) from None
     module = module.to(device).eval()
     show = not args.quiet
 
@@ -374,32 +374,11 @@ def run(args: argparse.Namespace) -> int:
     Returns:
         The exit code: 0, 2 (bad input or arguments), 1 (internal error) or 130 (interrupted).
     """
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RuntimeWarning)  # every run reports its own, even in one process
-        try:
-            summary = stabilize_file(args)
-            code = EXIT_OK
-        except (VideoError, StabilizeError, OSError, ValueError) as err:
-            summary, code = None, EXIT_BAD_INPUT
-            message = f"stn-stab: error: {_one_line(err)}"
-        except KeyboardInterrupt:
-            summary, code = None, EXIT_INTERRUPTED
-            message = "stn-stab: interrupted; no output written"
-        except Exception as err:
-            if args.debug:
-                raise
-            summary, code = None, EXIT_INTERNAL
-            message = (f"stn-stab: internal error: {type(err).__name__}: {_one_line(err)} "
-                       "(rerun with --debug for the traceback)")
-    if summary is None:  # the error says what matters: one line, without the warnings that led to it
-        print(message, file=sys.stderr)
+    summary, code = run_reporting_errors(lambda: stabilize_file(args),
+                                         (VideoError, StabilizeError, OSError, ValueError), args.debug,
+                                         "interrupted; no output written")
+    if summary is None:
         return code
-    seen = set()
-    for warning in caught:
-        text = _one_line(warning.message)
-        if text not in seen:
-            seen.add(text)
-            print(f"stn-stab: warning: {text}", file=sys.stderr)
     if not args.quiet:
         print(f"{args.output}: {summary['frames']} frames, {summary['size_in'][0]}x{summary['size_in'][1]} -> "
               f"{summary['size_out'][0]}x{summary['size_out'][1]}, {summary['system']}"

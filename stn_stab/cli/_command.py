@@ -1,0 +1,52 @@
+"""What every command shares: exit codes, and turning exceptions and warnings into one-line messages."""
+
+import sys
+import warnings
+from typing import Callable, Optional, Tuple, Type, TypeVar
+
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+T = TypeVar("T")
+
+
+def one_line(err: object) -> str:
+    """The message of an exception or warning on one line (its type name when it has none)."""
+    text = " ".join(str(err).split())
+    return text if text else type(err).__name__
+
+
+def run_reporting_errors(action: Callable[[], T], user_errors: Tuple[Type[BaseException], ...], debug: bool,
+                         interrupted: str) -> Tuple[Optional[T], int]:
+    """Run ``action()``; report what went wrong as one ``stn-stab: ...`` line on stderr, never a traceback.
+
+    Args:
+        action: the command's work.
+        user_errors: exceptions that mean bad input or arguments (exit code 2).
+        debug: re-raise internal errors (anything else) instead of reporting them.
+        interrupted: what to say after Ctrl-C, e.g. ``"interrupted; no output written"``.
+
+    Returns:
+        ``(result, 0)`` on success, after printing each distinct warning once; ``(None, code)`` on failure,
+        with code 2 (bad input), 130 (interrupted) or 1 (internal error). A failure prints only its error:
+        the warnings that led to it would only distract.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)  # every run reports its own, even in one process
+        try:
+            result = action()
+        except user_errors as err:
+            message, code = f"stn-stab: error: {one_line(err)}", EXIT_BAD_INPUT
+        except KeyboardInterrupt:
+            message, code = f"stn-stab: {interrupted}", EXIT_INTERRUPTED
+        except Exception as err:
+            if debug:
+                raise
+            message = (f"stn-stab: internal error: {type(err).__name__}: {one_line(err)} "
+                       "(rerun with --debug for the traceback)")
+            code = EXIT_INTERNAL
+        else:
+            for text in dict.fromkeys(one_line(w.message) for w in caught):
+                print(f"stn-stab: warning: {text}", file=sys.stderr)
+            return result, EXIT_OK
+    print(message, file=sys.stderr)
+    return None, code
