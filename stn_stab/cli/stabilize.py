@@ -42,6 +42,9 @@ TRANSFORMS_EXTENSIONS = (".json", ".csv")
 PLOT_EXTENSIONS = (".png",)
 
 
+AUTO_FILTER_METHODS = ("translation-filter", "homography-filter")
+
+
 class StabilizeError(Exception):
     """A user-facing error: printed as one line, exit code 2."""
 
@@ -52,8 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output video (.mp4, .mov, .mkv, .m4v); an existing file is replaced on success")
     parser.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS),
                         help=f"stabilisation system (default {DEFAULT_METHOD})")
-    parser.add_argument("--filter", dest="filter_name", default=None, choices=FILTERS,
-                        help="path filter of the *-filter methods")
+    parser.add_argument("--filter", dest="filter_name", default=None, choices=FILTERS + ["auto"],
+                        help="path filter of the *-filter methods; 'auto' (translation-filter, homography-filter) "
+                             "picks a Table 7.1 filter and level per video from its camera path, without ground "
+                             "truth (docs/filter_selection.md)")
     parser.add_argument("--level", type=float, default=None,
                         help="filter level as in the thesis's Table 7.1 (cut-off in 1/100 Hz, sigma in frames, "
                              "Kalman R/Q ratio)")
@@ -80,6 +85,12 @@ def _check_args(args: argparse.Namespace) -> None:
         raise StabilizeError(f"--crop must be in [0, 0.9), got {args.crop}")
     if args.level is not None and not (math.isfinite(args.level) and args.level > 0):
         raise StabilizeError(f"--level must be a positive number, got {args.level}")
+    if args.filter_name == "auto":
+        if args.method not in AUTO_FILTER_METHODS:
+            raise StabilizeError(f"--filter auto works with --method {' or '.join(AUTO_FILTER_METHODS)}, "
+                                 f"not {args.method}")
+        if args.level is not None:
+            raise StabilizeError("--filter auto chooses the level itself; drop --level")
     if not 0 <= args.crf <= 51:
         raise StabilizeError(f"--crf must be in [0, 51], got {args.crf}")
     for flag, path, exts in (("--transforms", args.transforms, TRANSFORMS_EXTENSIONS),
@@ -298,7 +309,9 @@ def stabilize_file(args: argparse.Namespace) -> dict:
     fps = _usable_fps(info.fps)
     estimator = _load_estimator(args)
     try:
-        module: StabilizerModule = build_stabilizer(args.method, args.filter_name, args.level, fps=fps,
+        auto_filter = args.filter_name == "auto"
+        module: StabilizerModule = build_stabilizer(args.method, None if auto_filter else args.filter_name,
+                                                    args.level, fps=fps,
                                                     estimator=estimator, crop_ratio=args.crop)
         out_h, out_w = module.output_size(info.height, info.width)
     except ValueError as err:
@@ -323,6 +336,17 @@ def stabilize_file(args: argparse.Namespace) -> dict:
         num_pairs = int(motion.valid.sum())
         warnings.warn(f"{motion.num_replaced} of {num_pairs} motion estimate(s) were non-finite or degenerate; "
                       "used no motion (identity) for those frame pairs", RuntimeWarning, stacklevel=1)
+
+    if auto_filter:  # the filter systems all use lag 1 only, so the motion pass did not depend on the choice
+        from stn_stab.selection.auto_select import choose_filter  # not needed (nor imported) otherwise
+
+        choice = choose_filter(motion.past_homo_cur[1:, 0].double().cpu(), args.method, info.height, info.width,
+                               fps, args.crop)
+        module = build_stabilizer(args.method, choice.filter_name, choice.level, fps=fps, estimator=estimator,
+                                  crop_ratio=args.crop).to(device).eval()
+        chosen_filter = f"{choice.filter_name} {choice.level:g}"
+    else:
+        chosen_filter = None
 
     # plan: the whole path is small (T x L x 3 x 3)
     with torch.no_grad():
@@ -365,7 +389,8 @@ def stabilize_file(args: argparse.Namespace) -> dict:
         for side in side_files:
             side.discard()  # a no-op once committed
     return {"frames": num_frames, "size_in": (info.width, info.height), "size_out": (out_w, out_h),
-            "system": describe(module), "audio": writer.has_audio, "replaced": motion.num_replaced}
+            "system": describe(module) + (f", filter {chosen_filter} (auto)" if chosen_filter else ""),
+            "filter": chosen_filter, "audio": writer.has_audio, "replaced": motion.num_replaced}
 
 
 def run(args: argparse.Namespace) -> int:

@@ -351,6 +351,20 @@ class TestBadOutput:
         assert sorted(os.listdir(tmp_path)) == ["clip.csv"]
 
 
+class TestAutoFilter:
+    @pytest.mark.parametrize("method", ["translation-filter", "homography-filter"])
+    def test_chooses_a_table_7_1_filter(self, method, full_mp4, tmp_path, helpers):
+        from stn_stab.selection.candidates import table_7_1_candidates
+
+        result = helpers.run_stabilize(full_mp4.path, str(tmp_path / "o.mp4"), "--method", method, "--filter", "auto",
+                                       quiet=False)
+        assert result.code == 0, result.err
+        chosen = re.search(r", filter (\w+) ([0-9.]+) \(auto\)", result.out)
+        assert chosen is not None, result.out
+        name, level = chosen.groups()
+        assert (name, float(level)) in [(c.filter_name, c.level) for c in table_7_1_candidates()]
+
+
 class TestBadArguments:
     @pytest.mark.parametrize("extra, fragment", [
         (["--crop", "0.95"], "--crop must be in [0, 0.9)"),
@@ -363,6 +377,8 @@ class TestBadArguments:
         (["--device", "mps"], "use cpu or cuda"),
         (["--method", "translation-ewma", "--filter", "kalman"], "takes no --filter/--level"),
         (["--filter", "butterworth", "--level", "2000"], "below the Nyquist frequency"),
+        (["--method", "similarity-filter", "--filter", "auto"], "--filter auto works with --method"),
+        (["--filter", "auto", "--level", "70"], "chooses the level itself"),
     ])
     def test_rejected(self, extra, fragment, plain_mp4, tmp_path, helpers):
         result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), *extra)
