@@ -37,6 +37,16 @@ def default_level(method: str, filter_name: str) -> float:
     return fallback[filter_name]
 
 
+def uses_full_frame(method: str) -> bool:
+    """Whether ``method``'s default estimator refines motion on the whole frame (``MotionEstimator.full_frame``).
+
+    Yes for the warp systems, which follow rotation and zoom: on bikes.mp4 (a vehicle fills the centre crop)
+    similarity-filter went from SSIM 0.629 to 0.747 with it. No for the translation systems: there it changed
+    the mean SSIM over bikes / carphone / static by +0.002 only, and costs 3.5x the motion pass.
+    """
+    return not method.startswith("translation-")
+
+
 def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = None,
                      level: Optional[float] = None, fps: float = 30.0,
                      estimator: Optional[MotionEstimator] = None, crop_ratio: float = 0.1,
@@ -49,7 +59,7 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
             except for the default method).
         level: the filter's thesis level (cut-off in centi-hertz, sigma in frames, Kalman R/Q ratio...).
         fps: the video's frame rate (the frequency cut-offs depend on it).
-        estimator: motion estimator; default the shipped pretrained one.
+        estimator: motion estimator; default the shipped pretrained one, full-frame as :func:`uses_full_frame`.
         crop_ratio: border crop (thesis 0.1).
         window: n of the Ch. 5 / 6 systems (thesis 20).
         damping: k of the MVI system.
@@ -60,7 +70,7 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if estimator is None:
-        estimator = MotionEstimator.pretrained()
+        estimator = MotionEstimator.pretrained(full_frame=uses_full_frame(method))
     if method.endswith("-filter"):
         name = filter_name or (DEFAULT_FILTER if method == DEFAULT_METHOD else "butterworth")
         if name not in FILTERS:

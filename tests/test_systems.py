@@ -3,7 +3,15 @@ import torch
 
 from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathSmoothingPlanner
 from stn_stab.smoothing import Butterworth, Kalman
-from stn_stab.systems import DEFAULT_LEVEL, DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer, default_level
+from stn_stab.systems import (
+    DEFAULT_LEVEL,
+    DEFAULT_METHOD,
+    FILTERS,
+    METHODS,
+    build_stabilizer,
+    default_level,
+    uses_full_frame,
+)
 
 from .test_stabilizer import H, W, tiny_estimator, video
 
@@ -68,3 +76,10 @@ class TestBuildStabilizer:
             build_stabilizer("translation-ewma", "kalman", estimator=est)
         with pytest.raises(ValueError, match="takes no"):
             build_stabilizer("homography-ma", level=10.0, estimator=est)
+
+
+class TestUsesFullFrame:
+    def test_warp_systems_refine_on_the_whole_frame(self):
+        for method in METHODS:
+            module = build_stabilizer(method)
+            assert module.estimator.full_frame == uses_full_frame(method) == (module.synthesis == "warp")

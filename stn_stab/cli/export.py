@@ -18,7 +18,7 @@ import torch
 
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.stabilizer import StabilizerModule
-from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer
+from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer, uses_full_frame
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -75,7 +75,8 @@ def _build(path: str, method: str, filter_name: Optional[str], level: Optional[f
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):  # before the weights are loaded and the graph compiled
         raise FileNotFoundError(f"output folder does not exist: {folder}")
-    estimator = MotionEstimator.pretrained(refine_iterations=refine_iterations, weights=weights)
+    estimator = MotionEstimator.pretrained(refine_iterations=refine_iterations, weights=weights,
+                                           full_frame=uses_full_frame(method))
     module = build_stabilizer(method, filter_name, level, fps=fps, estimator=estimator, crop_ratio=crop_ratio)
     return module.eval()
 

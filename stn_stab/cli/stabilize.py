@@ -34,7 +34,7 @@ from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
 from stn_stab.stabilizer import StabilizerModule, describe
 from stn_stab.streaming import estimate_stream, render_stream
-from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer
+from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer, uses_full_frame
 
 MIN_SIZE = 32  # smaller frames carry too little detail for the 160x120 network
 FALLBACK_FPS = 30.0  # for files that state no usable frame rate (the timestamps are kept anyway)
@@ -67,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=8, help="frames decoded per batch (8)")
     parser.add_argument("--refine", type=int, default=0, help="network refinement steps per pair (0: measured no gain)")
     parser.add_argument("--weights", default=None, help="localisation weights (default: the shipped ones)")
+    parser.add_argument("--full-frame", default="auto", choices=["auto", "on", "off"],
+                        help="refine the motion on the whole frame, towards the dominant (background) motion; "
+                             "auto: on for the warp systems, off for the translation ones (3.5x faster)")
     parser.add_argument("--crf", type=int, default=18, help="H.264 quality, 0-51, lower is better (18)")
     parser.add_argument("--transforms", default=None, help="write per-frame transforms to this .json or .csv")
     parser.add_argument("--plot", default=None, help="write a camera-path plot (raw vs smoothed) to this .png")
@@ -153,7 +156,8 @@ def _pyplot():
 def _load_estimator(args: argparse.Namespace) -> MotionEstimator:
     where = args.weights if args.weights is not None else "the shipped weights"
     try:
-        return MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights)
+        full_frame = uses_full_frame(args.method) if args.full_frame == "auto" else args.full_frame == "on"
+        return MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights, full_frame=full_frame)
     except (FileNotFoundError, ValueError) as err:  # no file, or another format
         raise StabilizeError(f"--weights: {one_line(err)}") from None
     except Exception as err:  # torch.load's unpickling errors, a different architecture...

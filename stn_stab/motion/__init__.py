@@ -3,15 +3,22 @@
 from stn_stab.motion.checkpoint import DEFAULT_WEIGHTS, load_localization, save_localization
 from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies
 from stn_stab.motion.localization import LocalizationNet, prepare_frames
-from stn_stab.motion.refine import LucasKanadeRefiner, lucas_kanade_refine
+from stn_stab.motion.refine import (
+    DominantMotionRefiner,
+    LucasKanadeRefiner,
+    dominant_motion_refine,
+    lucas_kanade_refine,
+)
 from stn_stab.motion.transformer import SpatialTransformer, estimate_prepared
 
 __all__ = [
     "DEFAULT_WEIGHTS",
+    "DominantMotionRefiner",
     "LocalizationNet",
     "LucasKanadeRefiner",
     "MotionEstimator",
     "SpatialTransformer",
+    "dominant_motion_refine",
     "estimate_prepared",
     "load_localization",
     "lucas_kanade_refine",

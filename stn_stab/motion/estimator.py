@@ -7,8 +7,14 @@ import torch
 from torch import Tensor, nn
 
 from stn_stab.motion.checkpoint import load_localization
+from stn_stab.motion.full_frame import (
+    crop_to_full_normalized,
+    full_normalized_to_frame_pixels,
+    prepare_packed,
+    unpack_prepared,
+)
 from stn_stab.motion.localization import LocalizationNet, crop_normalized_to_frame_pixels, prepare_frames
-from stn_stab.motion.refine import lucas_kanade_refine
+from stn_stab.motion.refine import dominant_motion_refine, lucas_kanade_refine
 
 
 def sanitize_homographies(homographies: Tensor) -> Tuple[Tensor, int]:
@@ -34,10 +40,22 @@ class MotionEstimator(nn.Module):
     element ``t`` maps pixel coordinates of frame ``t + 1`` to frame ``t`` (so warping frame ``t + 1`` by it
     aligns it to frame ``t``), in full-resolution pixel coordinates.
 
-    Each pair is estimated by the localisation network (optionally refined by re-estimating the residual,
-    ``refine_iterations``), then by direct Gauss-Newton refinement on the images
-    (:func:`stn_stab.motion.refine.lucas_kanade_refine`, ``lk_coarse_iterations`` at half resolution then
-    ``lk_iterations`` at 160x120; both 0 = the network alone).
+    Each pair is estimated by the localisation network on the centred 4:3 crop (optionally refined by
+    re-estimating the residual, ``refine_iterations``), then by direct Gauss-Newton refinement on the images,
+    ``lk_coarse_iterations`` at half resolution then ``lk_iterations`` at full (both 0 = the network alone):
+
+    * ``full_frame=True``: on the whole frame at the network's scale (e.g. 282x120 for 2.35:1),
+      locally contrast-normalised, from the network's estimate and from the identity, keeping the one that
+      explains more of the frame (:func:`stn_stab.motion.refine.dominant_motion_refine`). This follows the
+      background where a large moving object fills the crop. :meth:`prepare` then packs the network input
+      and the whole frame in one tensor (:func:`stn_stab.motion.full_frame.pack_prepared`), and
+      :meth:`estimate_pairs` gives homographies in the whole frame's normalised coordinates;
+    * ``full_frame=False`` (default): on the 160x120 crop (:func:`stn_stab.motion.refine.lucas_kanade_refine`);
+      prepared frames and estimates are the network's. About 3.5x faster (720p: 4-6 against 18 ms per frame
+      on 2 cores); the translation part it estimates is as good on our clips, only rotation and zoom suffer
+      from a moving object in the crop. :func:`stn_stab.systems.build_stabilizer` picks per system.
+
+    :meth:`prepare`, :meth:`estimate_pairs` and :meth:`to_pixels` always go together, whatever the mode.
 
     Args:
         localization: the localisation network (:meth:`pretrained` loads the shipped one).
@@ -45,15 +63,17 @@ class MotionEstimator(nn.Module):
         batch_size: frame pairs per pass (16: the Gauss-Newton refinement is fastest on small batches).
         lk_iterations: Gauss-Newton steps at 160x120.
         lk_coarse_iterations: Gauss-Newton steps at 80x60 before those.
+        full_frame: refine on the whole frame towards the dominant motion (see above).
     """
 
     refine_iterations: int
     batch_size: int
     lk_iterations: int
     lk_coarse_iterations: int
+    full_frame: bool
 
     def __init__(self, localization: LocalizationNet, refine_iterations: int = 0, batch_size: int = 16,
-                 lk_iterations: int = 1, lk_coarse_iterations: int = 3) -> None:
+                 lk_iterations: int = 1, lk_coarse_iterations: int = 3, full_frame: bool = False) -> None:
         super().__init__()
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -65,31 +85,54 @@ class MotionEstimator(nn.Module):
         self.batch_size = batch_size
         self.lk_iterations = lk_iterations
         self.lk_coarse_iterations = lk_coarse_iterations
+        self.full_frame = full_frame
 
     @classmethod
     def pretrained(cls, refine_iterations: int = 0, batch_size: int = 16, weights: Optional[str] = None,
-                   lk_iterations: int = 1, lk_coarse_iterations: int = 3) -> "MotionEstimator":
+                   lk_iterations: int = 1, lk_coarse_iterations: int = 3,
+                   full_frame: bool = False) -> "MotionEstimator":
         """The estimator with the weights shipped inside the package (no download)."""
-        return cls(load_localization(weights), refine_iterations, batch_size, lk_iterations, lk_coarse_iterations)
+        return cls(load_localization(weights), refine_iterations, batch_size, lk_iterations, lk_coarse_iterations,
+                   full_frame)
 
     def prepare(self, frames: Tensor) -> Tensor:
-        """Network inputs ``(T, 1, 120, 160)`` for frames ``(T, C, H, W)``; prepare once, pair many times."""
+        """Prepared frames ``(T, 1, h, w)`` for frames ``(T, C, H, W)``; prepare once, pair many times.
+
+        The network inputs ``(T, 1, 120, 160)``, or with ``full_frame`` those packed with the whole frames.
+        """
+        if self.full_frame:
+            return prepare_packed(frames)
         return prepare_frames(frames)
 
     def estimate_pairs(self, ref_prepared: Tensor, cur_prepared: Tensor) -> Tensor:
-        """``ref_homo_cur_norm`` ``(N, 3, 3)`` for prepared pairs, in batches of ``batch_size``."""
+        """``ref_homo_cur_norm`` ``(N, 3, 3)`` for prepared pairs, in batches of ``batch_size``.
+
+        In the normalised coordinates of the network crop, or with ``full_frame`` of the whole frame.
+        """
         out: List[Tensor] = []
         for start in range(0, ref_prepared.shape[0], self.batch_size):
             stop = start + self.batch_size
             ref, cur = ref_prepared[start:stop], cur_prepared[start:stop]
-            homo = self.localization.estimate(ref, cur, self.refine_iterations)
-            out.append(lucas_kanade_refine(ref, cur, homo, self.lk_iterations, self.lk_coarse_iterations))
+            if self.full_frame:
+                ref_net, ref_full = unpack_prepared(ref)
+                cur_net, cur_full = unpack_prepared(cur)
+                homo = self.localization.estimate(ref_net, cur_net, self.refine_iterations)
+                homo = crop_to_full_normalized(homo, ref_full.shape[-2], ref_full.shape[-1])
+                if self.lk_iterations + self.lk_coarse_iterations > 0:
+                    homo = dominant_motion_refine(ref_full, cur_full, homo, self.lk_iterations,
+                                                  self.lk_coarse_iterations)
+            else:
+                homo = self.localization.estimate(ref, cur, self.refine_iterations)
+                homo = lucas_kanade_refine(ref, cur, homo, self.lk_iterations, self.lk_coarse_iterations)
+            out.append(homo)
         if len(out) == 0:
             return torch.zeros(0, 3, 3, dtype=ref_prepared.dtype, device=ref_prepared.device)
         return torch.cat(out, dim=0)
 
     def to_pixels(self, homo_norm: Tensor, height: int, width: int) -> Tensor:
-        """Normalised network-crop homographies ``(N, 3, 3)`` to full-frame pixel coordinates."""
+        """:meth:`estimate_pairs`'s normalised homographies ``(N, 3, 3)`` to frame pixel coordinates."""
+        if self.full_frame:
+            return full_normalized_to_frame_pixels(homo_norm, height, width)
         return crop_normalized_to_frame_pixels(homo_norm, height, width)
 
     def lagged(self, frames: Tensor, lags: List[int]) -> Tuple[Tensor, Tensor]:

@@ -33,7 +33,7 @@ def _gradients(images: Tensor) -> Tuple[Tensor, Tensor]:
 
 
 def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor, iterations: int,
-                  huber: float, damping: float, margin: int) -> Tensor:
+                  huber: float, damping: float, margin: int, cost_clip: float = 0.0) -> Tuple[Tensor, Tensor]:
     """Refine ``ref_homo_cur_norm`` ``(B, 3, 3)`` by Gauss-Newton on the photometric error.
 
     Args:
@@ -44,9 +44,11 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         huber: Huber threshold on the residual (in standard deviations) against moving objects.
         damping: Levenberg-Marquardt damping, relative to the diagonal of the normal matrix.
         margin: pixels at the border ignored (where the warp samples outside ``cur``).
+        cost_clip: > 0: also measure the truncated quadratic cost ``mean(min(|r|, cost_clip) ** 2)`` over the
+            overlap at the refined estimate (one more warp); 0: skip it (zeros).
 
     Returns:
-        ``(B, 3, 3)`` refined ``ref_homo_cur_norm``.
+        ``(B, 3, 3)`` refined ``ref_homo_cur_norm`` and its cost ``(B,)``.
     """
     height, width = ref_prepared.shape[-2], ref_prepared.shape[-1]
     ref = _smooth(ref_prepared)
@@ -68,7 +70,9 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
     cur_homo_ref = torch.linalg.inv(pix_from_norm @ ref_homo_cur_norm @ norm_from_pix)
     cur_homo_ref = cur_homo_ref / cur_homo_ref[:, 2:3, 2:3]
     eye8 = torch.eye(8, dtype=dtype, device=device)
-    for _ in range(iterations):
+    cost = torch.zeros(ref.shape[0], dtype=dtype, device=device)
+    steps = iterations + 1 if cost_clip > 0.0 else iterations
+    for it in range(steps):
         g = cur_homo_ref
         w = g[:, 2, 0:1] * u + g[:, 2, 1:2] * v + g[:, 2, 2:3]
         xp = (g[:, 0, 0:1] * u + g[:, 0, 1:2] * v + g[:, 0, 2:3]) / w
@@ -79,6 +83,13 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
                                align_corners=True).reshape(stack.shape[0], 3, -1)
         value, wgx, wgy = warped[:, 0], warped[:, 1], warped[:, 2]
         inside = ((xp >= 0) & (xp <= width - 1) & (yp >= 0) & (yp <= height - 1)).to(dtype)
+        residual = value - target
+        if it == iterations:
+            # the last pass only scores the refined estimate
+            overlap = inside * inner
+            clipped = residual.abs().clamp(max=cost_clip)
+            cost = (clipped * clipped * overlap).sum(dim=1) / overlap.sum(dim=1).clamp_min(1.0)
+            break
         uw = u / w
         vw = v / w
         iw = 1.0 / w
@@ -86,7 +97,6 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         jx = torch.stack([uw, vw, iw, zeros, zeros, zeros, -uw * xp, -vw * xp], dim=-1)
         jy = torch.stack([zeros, zeros, zeros, uw, vw, iw, -uw * yp, -vw * yp], dim=-1)
         jac = wgx[..., None] * jx + wgy[..., None] * jy                           # (B, N, 8)
-        residual = value - target
         abs_r = residual.abs()
         robust = torch.where(abs_r <= huber, torch.ones_like(abs_r), huber / abs_r.clamp_min(1e-12))
         weight = robust * inside * inner
@@ -98,7 +108,7 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         step = torch.linalg.solve(normal, rhs).squeeze(-1)
         delta = torch.cat([step, torch.zeros_like(step[:, :1])], dim=1).reshape(-1, 3, 3)
         cur_homo_ref = cur_homo_ref + delta
-    return norm_from_pix @ torch.linalg.inv(cur_homo_ref) @ pix_from_norm
+    return norm_from_pix @ torch.linalg.inv(cur_homo_ref) @ pix_from_norm, cost
 
 
 def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor,
@@ -125,23 +135,75 @@ def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur
     if coarse_iterations + iterations == 0:
         return homo
     if coarse_iterations > 0:
-        homo = _gauss_newton(F.avg_pool2d(ref_prepared, 2), F.avg_pool2d(cur_prepared, 2), homo,
-                             coarse_iterations, huber, damping, max(margin // 2, 1))
+        homo, _ = _gauss_newton(F.avg_pool2d(ref_prepared, 2), F.avg_pool2d(cur_prepared, 2), homo,
+                                coarse_iterations, huber, damping, max(margin // 2, 1))
     if iterations > 0:
-        homo = _gauss_newton(ref_prepared, cur_prepared, homo, iterations, huber, damping, margin)
+        homo, _ = _gauss_newton(ref_prepared, cur_prepared, homo, iterations, huber, damping, margin)
     return _keep_if_diverged(ref_homo_cur_norm, homo, max_shift)
+
+
+def dominant_motion_refine(ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm: Tensor, iterations: int = 1,
+                           coarse_iterations: int = 3, huber: float = 0.5, damping: float = 1e-3, margin: int = 4,
+                           max_shift: float = 0.1, cost_clip: float = 0.5) -> Tensor:
+    """Refine towards the dominant (background) motion of whole frames, robust to large moving objects.
+
+    Two starts are refined by the same coarse-to-fine Gauss-Newton as :func:`lucas_kanade_refine`: the given
+    estimate (the network's, which a large object filling the network's crop can capture) and the identity
+    (no camera motion). The one with the lower truncated quadratic photometric cost over the whole frame
+    wins: the truncation bounds what any misaligned object can cost, so the motion that explains most of the
+    frame (usually the background) is kept. The choice is a ``torch.where``; each branch is differentiable.
+
+    Args:
+        ref_full: ``(B, 1, Hf, Wf)`` whole reference frames, locally contrast-normalised
+            (:func:`stn_stab.motion.full_frame.prepare_full_frames`).
+        cur_full: ``(B, 1, Hf, Wf)`` whole current frames.
+        ref_homo_cur_norm: ``(B, 3, 3)`` initial motion in the whole frame's normalised coordinates.
+        iterations: Gauss-Newton steps at full resolution.
+        coarse_iterations: steps at half resolution first.
+        huber: Huber threshold on the residual (in the images' units).
+        damping: Levenberg-Marquardt damping, relative to the diagonal of the normal matrix.
+        margin: pixels at the border ignored.
+        max_shift: a start whose refinement moves a corner further than this (normalised units) keeps its
+            starting value.
+        cost_clip: truncation of the residual in the selection cost (in the images' units).
+
+    Returns:
+        ``(B, 3, 3)`` refined ``ref_homo_cur_norm``.
+    """
+    num = ref_homo_cur_norm.shape[0]
+    eye = torch.eye(3, dtype=ref_homo_cur_norm.dtype, device=ref_homo_cur_norm.device)
+    starts = torch.cat([ref_homo_cur_norm, eye.expand(num, 3, 3)], dim=0)
+    ref = torch.cat([ref_full, ref_full], dim=0)
+    cur = torch.cat([cur_full, cur_full], dim=0)
+    homo = starts
+    if coarse_iterations > 0:
+        homo, _ = _gauss_newton(F.avg_pool2d(ref, 2), F.avg_pool2d(cur, 2), homo, coarse_iterations, huber,
+                                damping, max(margin // 2, 1))
+    homo, cost = _gauss_newton(ref, cur, homo, iterations, huber, damping, margin, cost_clip)
+    ok = _converged(starts, homo, max_shift)
+    homo = torch.where(ok[:, None, None], homo, starts)
+    # a start that diverged keeps its value but loses the choice (its cost was measured at the divergence);
+    # where both diverge the given estimate is kept
+    cost = torch.where(ok, cost, torch.full_like(cost, float("inf")))
+    background = cost[num:] < cost[:num]
+    return torch.where(background[:, None, None], homo[num:], homo[:num])
 
 
 def _keep_if_diverged(initial: Tensor, refined: Tensor, max_shift: float) -> Tensor:
     """Fall back to ``initial`` where refinement blew up (non-finite) or moved a corner by > ``max_shift``
     normalised units: Gauss-Newton can run away on textureless or occluded pairs; the network cannot."""
+    ok = _converged(initial, refined, max_shift)
+    return torch.where(ok[:, None, None], refined, initial)
+
+
+def _converged(initial: Tensor, refined: Tensor, max_shift: float) -> Tensor:
+    """``(B,)`` True where ``refined`` is finite and moved no corner of ``initial`` by more than ``max_shift``."""
     corners = torch.tensor([[-1.0, -1.0, 1.0], [1.0, -1.0, 1.0], [1.0, 1.0, 1.0], [-1.0, 1.0, 1.0]],
                            dtype=initial.dtype, device=initial.device)
     a = corners @ initial.transpose(1, 2)
     b = corners @ refined.transpose(1, 2)
     moved = torch.linalg.vector_norm(a[..., :2] / a[..., 2:3] - b[..., :2] / b[..., 2:3], dim=-1).amax(dim=-1)
-    ok = torch.isfinite(refined).flatten(1).all(dim=1) & (moved <= max_shift)
-    return torch.where(ok[:, None, None], refined, initial)
+    return torch.isfinite(refined).flatten(1).all(dim=1) & (moved <= max_shift)
 
 
 class LucasKanadeRefiner(nn.Module):
@@ -162,3 +224,28 @@ class LucasKanadeRefiner(nn.Module):
     def forward(self, ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor) -> Tensor:
         return lucas_kanade_refine(ref_prepared, cur_prepared, ref_homo_cur_norm, self.iterations,
                                    self.coarse_iterations, self.huber)
+
+
+class DominantMotionRefiner(nn.Module):
+    """Module form of :func:`dominant_motion_refine`."""
+
+    iterations: int
+    coarse_iterations: int
+    huber: float
+    cost_clip: float
+
+    def __init__(self, iterations: int = 1, coarse_iterations: int = 3, huber: float = 0.5,
+                 cost_clip: float = 0.5) -> None:
+        super().__init__()
+        if iterations < 0 or coarse_iterations < 0:
+            raise ValueError(f"iterations must be >= 0, got {iterations}, {coarse_iterations}")
+        if cost_clip <= 0.0:
+            raise ValueError(f"cost_clip must be > 0, got {cost_clip}")
+        self.iterations = iterations
+        self.coarse_iterations = coarse_iterations
+        self.huber = huber
+        self.cost_clip = cost_clip
+
+    def forward(self, ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm: Tensor) -> Tensor:
+        return dominant_motion_refine(ref_full, cur_full, ref_homo_cur_norm, self.iterations,
+                                      self.coarse_iterations, self.huber, cost_clip=self.cost_clip)
