@@ -474,6 +474,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     parser.add_argument("--skip-speed", action="store_true")
     parser.add_argument("--skip-quality", action="store_true")
     parser.add_argument("--no-peers", action="store_true", help="only our systems (and oracle / input)")
+    parser.add_argument("--peers", nargs="+", default=["vid.stab", "deshake", "opencv-recipe"],
+                        choices=["vid.stab", "deshake", "opencv-recipe"], help="the peers to run (all three)")
     parser.add_argument("--threads", type=int, default=2, help="threads of every system (2)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the shakes (0)")
     parser.add_argument("--workdir", default=os.path.join(tempfile.gettempdir(), "stn_stab_bench_video"),
@@ -497,7 +499,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     os.makedirs(args.workdir, exist_ok=True)
-    peers = [] if args.no_peers else ["vid.stab", "deshake", "opencv-recipe"]
+    peers = [] if args.no_peers else list(args.peers)
     info = machine_info(args.threads)
     version = subprocess.run([ffmpeg_exe(), "-version"], capture_output=True, text=True).stdout.split("\n")[0]
     version = version.split(" Copyright")[0]

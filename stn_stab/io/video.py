@@ -340,6 +340,10 @@ class VideoWriter:
             stream = self._container.add_stream(codec, rate=self.fps, options=encoder_options)
             stream.width, stream.height = self.output_size
             stream.pix_fmt = pix_fmt
+            if codec in _CRF_CODECS:
+                # frame-parallel encoding, as the ffmpeg command line does (PyAV's default is slice threads):
+                # 720p x264 veryfast encodes ~20 % faster on 2 cores
+                stream.codec_context.thread_type = "FRAME"
             stream.codec_context.time_base = self.time_base
             stream.time_base = self.time_base  # a hint; the muxer may pick its own unit
             if rotation:

@@ -1,7 +1,9 @@
 """Butterworth low-pass filtering of a camera trajectory (thesis Ch. 2.6.1 and 7)."""
 
+import math
 from typing import List, Optional, Tuple
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -18,7 +20,11 @@ from stn_stab.smoothing.units import DEFAULT_FPS, hz_to_normalized, level_to_hz
 
 
 def butterworth_coefficients(order: int, cutoff_hz: float, fps: float = DEFAULT_FPS) -> Tuple[Tensor, Tensor]:
-    """Design a digital Butterworth low-pass with ``scipy.signal.butter``.
+    """Design a digital Butterworth low-pass: ``scipy.signal.butter(order, cutoff_hz / (fps / 2))``.
+
+    The same design as scipy's (analog prototype poles, pre-warped bilinear transform), written out with numpy:
+    importing ``scipy.signal`` takes about 1.4 s, an eighth of the CLI's whole run on a 10 s 720p clip. The
+    tests check it against ``scipy.signal.butter``.
 
     Args:
         order: filter order, >= 1.
@@ -31,13 +37,18 @@ def butterworth_coefficients(order: int, cutoff_hz: float, fps: float = DEFAULT_
     Raises:
         ValueError: if ``order < 1``, or the cut-off is not positive or not below Nyquist.
     """
-    import scipy.signal  # lazy: importing scipy.signal costs ~0.8 s at start-up
-
     if not isinstance(order, int) or isinstance(order, bool):
         raise TypeError(f"order must be an int, got {type(order).__name__}")
     if order < 1:
         raise ValueError(f"order must be >= 1, got {order}")
-    b, a = scipy.signal.butter(order, hz_to_normalized(cutoff_hz, fps), btype="low")
+    normalized = hz_to_normalized(cutoff_hz, fps)  # in (0, 1), 1 = Nyquist; checked there
+    warped = 4.0 * math.tan(math.pi * normalized / 2.0)  # bilinear pre-warp (scipy: fs = 2)
+    k = np.arange(-order + 1, order, 2)
+    analog_poles = warped * -np.exp(1j * math.pi * k / (2 * order))  # left half-plane prototype, scaled
+    digital_poles = (4.0 + analog_poles) / (4.0 - analog_poles)
+    gain = warped ** order / np.real(np.prod(4.0 - analog_poles))
+    b = gain * np.poly(-np.ones(order))  # all zeros at z = -1
+    a = np.real(np.poly(digital_poles))
     return torch.as_tensor(b, dtype=torch.float64), torch.as_tensor(a, dtype=torch.float64)
 
 

@@ -73,6 +73,14 @@ class TestButterworth:
         with pytest.raises(ValueError, match="1-D"):
             butterworth(path, b[None], a)
 
+    @pytest.mark.parametrize("order", [1, 2, 3, 4, 6, 8])
+    @pytest.mark.parametrize("cutoff_hz", [0.05, 0.2, 0.7, 3.0, 14.0])
+    def test_design_matches_scipy_butter(self, order, cutoff_hz):
+        b, a = butterworth_coefficients(order, cutoff_hz, 30.0)
+        expected_b, expected_a = scipy.signal.butter(order, cutoff_hz / 15.0, btype="low")
+        np.testing.assert_allclose(b.numpy(), expected_b, rtol=1e-10, atol=1e-15)
+        np.testing.assert_allclose(a.numpy(), expected_a, rtol=1e-10, atol=1e-15)
+
     def test_coefficients_are_scipy_butter_buffers(self):
         module = Butterworth(order=2, cutoff=60.0, fps=30.0)
         b, a = scipy.signal.butter(2, 0.6 / 15.0)
