@@ -10,7 +10,8 @@ import torch
 from torch import Tensor
 
 from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies
-from stn_stab.stabilizer import StabilizerModule
+from stn_stab.stabilizer import StabilizerModule, crop_offset
+from stn_stab.synthesis.opencv_warp import warp_perspective_uint8
 
 
 class StreamedMotion:
@@ -84,14 +85,31 @@ def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags:
     return StreamedMotion(torch.cat(rows, dim=0), torch.cat(valid_rows, dim=0), replaced)
 
 
+def _render_warp_uint8(frames: Tensor, stable_homo_cur: Tensor, crop_ratio: float) -> Tensor:
+    # StabilizerModule.render's warp into the cropped window, on uint8 frames with OpenCV
+    top, left, out_h, out_w = crop_offset(frames.shape[-2], frames.shape[-1], crop_ratio)
+    crop_homo = torch.eye(3, dtype=torch.float64)
+    crop_homo[0, 2] = -float(left)
+    crop_homo[1, 2] = -float(top)
+    return warp_perspective_uint8(frames, crop_homo @ stable_homo_cur.double().cpu(), (out_h, out_w))
+
+
 @torch.no_grad()
 def render_stream(batches: Iterable[Tensor], module: StabilizerModule, corrections: Tensor) -> Iterator[Tensor]:
-    """Render consecutive frame batches with their planned corrections ``(T, 3, 3)``."""
+    """Render consecutive frame batches with their planned corrections ``(T, 3, 3)``.
+
+    Float frames go through :meth:`StabilizerModule.render`. uint8 frames stay uint8: whole-pixel shifts for the
+    translate systems, ``cv2.warpPerspective`` (:func:`~stn_stab.synthesis.opencv_warp.warp_perspective_uint8`,
+    CPU) for the warp systems.
+    """
     start = 0
     for frames in batches:
         stop = start + frames.shape[0]
         if stop > corrections.shape[0]:
             raise ValueError(f"the stream has more frames than the plan ({corrections.shape[0]})")
-        dtype = frames.dtype if frames.is_floating_point() else torch.float32  # uint8 frames: translate synthesis
-        yield module.render(frames, corrections[start:stop].to(device=frames.device, dtype=dtype))
+        if frames.dtype == torch.uint8 and module.synthesis == "warp":
+            yield _render_warp_uint8(frames, corrections[start:stop], module.crop_ratio)
+        else:
+            dtype = frames.dtype if frames.is_floating_point() else torch.float32  # uint8: whole-pixel shifts
+            yield module.render(frames, corrections[start:stop].to(device=frames.device, dtype=dtype))
         start = stop

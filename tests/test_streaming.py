@@ -50,6 +50,20 @@ class TestRenderStream:
         assert out.dtype == frames.dtype
         torch.testing.assert_close(out, expected, atol=1e-6, rtol=0.0)
 
+    @pytest.mark.parametrize("synthesis", ["warp", "translate"])
+    def test_uint8_frames_stay_uint8(self, synthesis):
+        # the CLI's CPU path: whole-pixel shifts or OpenCV's warp on the decoded uint8 frames
+        module = tiny_module(synthesis)
+        frames = video(5)
+        with torch.no_grad():
+            corrections = module.plan(*module.estimate(frames), frames.shape[-2], frames.shape[-1])
+            expected = module.render(frames, corrections) * 255.0
+        frames_u8 = (frames * 255.0).round().to(torch.uint8)
+        out = torch.cat(list(render_stream(batches(frames_u8, [2, 3]), module, corrections.double())), dim=0)
+        assert out.dtype == torch.uint8 and out.shape == expected.shape
+        diff = (out.double() - expected.double()).abs()
+        assert diff.mean() < 1.0 and diff.max() <= (1.0 if synthesis == "translate" else 12.0)
+
     def test_too_many_frames(self):
         module = tiny_module()
         frames = video(3)

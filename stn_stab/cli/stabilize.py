@@ -374,8 +374,8 @@ def stabilize_file(args: argparse.Namespace) -> dict:
 
         # pass 2: render and encode
         with _progress(num_frames, "2/2 render", show) as bar:
-            # whole-pixel translation copies pixels: it can stay in uint8 end to end
-            dtype = torch.uint8 if module.synthesis == "translate" else torch.float32
+            # whole-pixel shifts (and, on the CPU, OpenCV's warp) work on uint8: no float copies of the frames
+            dtype = torch.uint8 if module.synthesis == "translate" or device.type == "cpu" else torch.float32
             # a float warp batch holds frames, sampling grid and output at once: half the batch bounds memory
             render_batch = args.batch_size if dtype == torch.uint8 else max(1, args.batch_size // 2)
             reader = VideoReader(args.input, device=device, batch_size=render_batch, dtype=dtype)
