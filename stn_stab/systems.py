@@ -21,9 +21,9 @@ METHODS: Dict[str, str] = {
 }
 FILTERS: List[str] = ["butterworth", "gaussian", "kalman", "fft", "moving_average", "ewma"]
 #: the system the CLI uses when no --method is given (chosen by measurement: docs/benchmarks.md)
-DEFAULT_METHOD = "translation-filter"
+DEFAULT_METHOD = "homography-filter"
 DEFAULT_FILTER = "butterworth"
-DEFAULT_LEVEL = 70.0  # Table 7.3
+DEFAULT_LEVEL = 60.0  # Table 7.2
 
 
 def default_level(method: str, filter_name: str) -> float:

@@ -62,7 +62,8 @@ RESULTS_FORMAT = "stn_stab-evaluation"
 RESULTS_VERSION = 1
 #: our systems evaluated when none are named: the CLI default and one of each family
 DEFAULT_METHODS: Tuple[str, ...] = tuple(dict.fromkeys(
-    [DEFAULT_METHOD, "homography-filter", "similarity-filter", "translation-ewma", "homography-ma"]))
+    [DEFAULT_METHOD, "homography-filter", "translation-filter", "similarity-filter", "translation-ewma",
+     "homography-ma"]))
 #: the reference rows: name -> description
 REFERENCES: Dict[str, str] = {
     "input": "the unstabilised input (unstable.mp4 as it is)",

@@ -25,6 +25,10 @@ from stn_stab.stabilizer import StabilizerModule
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
+# render failures are simulated in StabilizerModule.render, which the CPU warp path (OpenCV) does not call
+TRANSLATE = ("--method", "translation-filter")
+
+
 def decode_rgb(path):
     """Reference decoder: (T, H, W, 3) uint8 with plain PyAV."""
     with av.open(path) as container:
@@ -441,7 +445,7 @@ class TestExistingOutput:
             return real_render(module, frames, corrections)
 
         monkeypatch.setattr(StabilizerModule, "render", render_then_fail)
-        result = helpers.run_stabilize(plain_mp4.path, output, "--transforms", transforms)
+        result = helpers.run_stabilize(plain_mp4.path, output, "--transforms", transforms, *TRANSLATE)
         helpers.assert_one_line_error(result, "RuntimeError: simulated failure in the second batch", code=1)
         assert "internal error" in result.err and "--debug" in result.err
         assert len(calls) == 2
@@ -456,7 +460,7 @@ class TestExistingOutput:
             raise KeyboardInterrupt
 
         monkeypatch.setattr(StabilizerModule, "render", interrupt)
-        result = helpers.run_stabilize(plain_mp4.path, output)
+        result = helpers.run_stabilize(plain_mp4.path, output, *TRANSLATE)
         assert result.code == 130
         assert result.err_lines == ["stn-stab: interrupted; no output written"]
         assert helpers.sha256(output) == digest
@@ -467,7 +471,7 @@ class TestExistingOutput:
 
         monkeypatch.setattr(StabilizerModule, "render", fail)
         with pytest.raises(RuntimeError, match="boom"):
-            helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--debug")
+            helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--debug", *TRANSLATE)
         assert os.listdir(tmp_path) == []
 
 
