@@ -172,7 +172,7 @@ def render_markdown(results: Dict[str, Any]) -> str:
         lines += ["## Wall time per clip (s)", ""] + _per_clip_table(results, "wall_s", timed) + [""]
     motion = summary.get("motion_error", {})
     lines += ["## Motion estimation error", "",
-              "The estimator all our systems share (MotionEstimator, shipped weights, CLI defaults) on "
+              "The default system's motion estimator (MotionEstimator, shipped weights, CLI defaults) on "
               "unstable.mp4 against the dataset's true prev_homo_cur; n/a where the true motion is unknown.", ""]
     keys = list(MOTION_KEYS)
     rows = []

@@ -53,7 +53,7 @@ from stn_stab.io import VideoReader, VideoWriter
 from stn_stab.metrics.functional import find_vmaf_ffmpeg, resolution_preservation, vmaf
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.synthesis.crop import border_crop
-from stn_stab.systems import DEFAULT_METHOD, METHODS
+from stn_stab.systems import DEFAULT_METHOD, METHODS, uses_full_frame
 
 __all__ = ["DEFAULT_METHODS", "REFERENCES", "RESULTS_FORMAT", "EvaluationSettings", "evaluate_dataset",
            "read_video", "resolve_methods"]
@@ -191,7 +191,9 @@ class _Evaluation:
         self.vmaf_ffmpeg = find_vmaf_ffmpeg()
         self.vmaf_status = None if self.vmaf_ffmpeg else "no ffmpeg with libvmaf (imageio-ffmpeg's or on PATH)"
         self.crop_ratio = float(_cli_default("crop"))
-        self.estimator = MotionEstimator.pretrained(refine_iterations=int(_cli_default("refine"))).eval()
+        # the default system's estimator (full-frame refinement for the warp systems, see uses_full_frame)
+        self.estimator = MotionEstimator.pretrained(refine_iterations=int(_cli_default("refine")),
+                                                    full_frame=uses_full_frame(DEFAULT_METHOD)).eval()
 
     def rows(self) -> List[Tuple[str, str]]:
         """``(method, kind)`` in report order."""
