@@ -33,7 +33,8 @@ def _gradients(images: Tensor) -> Tuple[Tensor, Tensor]:
 
 
 def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor, iterations: int,
-                  huber: float, damping: float, margin: int, cost_clip: float = 0.0) -> Tuple[Tensor, Tensor]:
+                  huber: float, damping: float, margin: int, cost_clip: float = 0.0,
+                  starts: int = 1) -> Tuple[Tensor, Tensor]:
     """Refine ``ref_homo_cur_norm`` ``(B, 3, 3)`` by Gauss-Newton on the photometric error.
 
     Args:
@@ -46,6 +47,8 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         margin: pixels at the border ignored (where the warp samples outside ``cur``).
         cost_clip: > 0: also measure the truncated quadratic cost ``mean(min(|r|, cost_clip) ** 2)`` over the
             overlap at the refined estimate (one more warp); 0: skip it (zeros).
+        starts: ``ref_homo_cur_norm`` holds ``starts`` initial motions per image pair, ``(starts * B, 3, 3)``,
+            start-major; the images are smoothed once and shared by all of them.
 
     Returns:
         ``(B, 3, 3)`` refined ``ref_homo_cur_norm`` and its cost ``(B,)``.
@@ -55,6 +58,9 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
     cur = _smooth(cur_prepared)
     gx, gy = _gradients(cur)
     stack = torch.cat([cur, gx, gy], dim=1)                                      # (B, 3, H, W)
+    if starts > 1:
+        ref = ref.repeat(starts, 1, 1, 1)
+        stack = stack.repeat(starts, 1, 1, 1)
     dtype, device = ref.dtype, ref.device
     ys, xs = torch.meshgrid(torch.arange(height, dtype=dtype, device=device),
                             torch.arange(width, dtype=dtype, device=device), indexing="ij")
@@ -173,13 +179,12 @@ def dominant_motion_refine(ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm
     num = ref_homo_cur_norm.shape[0]
     eye = torch.eye(3, dtype=ref_homo_cur_norm.dtype, device=ref_homo_cur_norm.device)
     starts = torch.cat([ref_homo_cur_norm, eye.expand(num, 3, 3)], dim=0)
-    ref = torch.cat([ref_full, ref_full], dim=0)
-    cur = torch.cat([cur_full, cur_full], dim=0)
     homo = starts
+    # both starts share the images: they are pooled, smoothed and differentiated once
     if coarse_iterations > 0:
-        homo, _ = _gauss_newton(F.avg_pool2d(ref, 2), F.avg_pool2d(cur, 2), homo, coarse_iterations, huber,
-                                damping, max(margin // 2, 1))
-    homo, cost = _gauss_newton(ref, cur, homo, iterations, huber, damping, margin, cost_clip)
+        homo, _ = _gauss_newton(F.avg_pool2d(ref_full, 2), F.avg_pool2d(cur_full, 2), homo, coarse_iterations,
+                                huber, damping, max(margin // 2, 1), starts=2)
+    homo, cost = _gauss_newton(ref_full, cur_full, homo, iterations, huber, damping, margin, cost_clip, starts=2)
     ok = _converged(starts, homo, max_shift)
     homo = torch.where(ok[:, None, None], homo, starts)
     # a start that diverged keeps its value but loses the choice (its cost was measured at the divergence);
