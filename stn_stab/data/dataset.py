@@ -47,7 +47,7 @@ from stn_stab.data.jitter import random_shake_path, shake_to_homography
 from stn_stab.data.procedural import render_scene_video_stream
 from stn_stab.data.shake_pool import ShakePool, load_shake_pool
 from stn_stab.data.synthetic_video import _to_cropped, crop_window, shake_frames
-from stn_stab.io.atomic import AtomicOutputFile
+from stn_stab.io.atomic import write_json_atomically
 from stn_stab.io.probe import probe_video
 from stn_stab.io.video import VideoReader, VideoWriter
 
@@ -760,14 +760,7 @@ def make_dataset(out_dir: str, stable: Sequence[str] = (), categories: Optional[
                 on_video(_entry_to_video(root, entry))
         manifest = _manifest(seed, shake_settings, ewma_alpha, crop_ratio, crop_margin_px, crf, preset, max_frames,
                              procedural, procedural_frames, procedural_objects, procedural_size, entries)
-        out = AtomicOutputFile(os.path.join(root, MANIFEST_NAME))
-        try:
-            with open(out.temp_path, "w", encoding="utf-8") as fh:
-                json.dump(manifest, fh, indent=1, allow_nan=False)
-                fh.write("\n")
-            out.commit()
-        finally:
-            out.discard()
+        write_json_atomically(os.path.join(root, MANIFEST_NAME), manifest)
     except BaseException:
         for folder in done:
             shutil.rmtree(folder, ignore_errors=True)

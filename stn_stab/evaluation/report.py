@@ -6,7 +6,6 @@ the method ran and the metric could be computed (``n`` of them); the standard de
 (``ddof = 1``) and is left out when ``n = 1``.
 """
 
-import json
 import math
 import os
 import statistics
@@ -14,6 +13,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 from stn_stab.evaluation.scoring import METRICS
 from stn_stab.io import AtomicOutputFile
+from stn_stab.io.atomic import write_json_atomically
 
 __all__ = ["MOTION_KEYS", "TIMING", "format_number", "render_markdown", "summarize", "write_charts", "write_json",
            "write_report"]
@@ -252,14 +252,7 @@ def write_charts(results: Dict[str, Any], folder: str) -> List[str]:
 
 def write_json(path: str, data: Dict[str, Any]) -> None:
     """Write ``data`` as indented JSON to ``path`` atomically (NaN / inf are not allowed: use None)."""
-    target = AtomicOutputFile(path)
-    try:
-        with open(target.temp_path, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=1, allow_nan=False)
-            fh.write("\n")
-        target.commit()
-    finally:
-        target.discard()
+    write_json_atomically(path, data)
 
 
 def write_report(results: Dict[str, Any], folder: str) -> Dict[str, Any]:

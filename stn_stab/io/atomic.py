@@ -6,6 +6,7 @@ exception leaves the target as it was (missing, or the previous version untouche
 :meth:`AtomicOutputFile.discard`, no temporary file behind.
 """
 
+import json
 import os
 import secrets
 from typing import Union
@@ -82,3 +83,15 @@ class AtomicOutputFile:
             os.remove(self.temp_path)
         except FileNotFoundError:
             pass
+
+
+def write_json_atomically(path: PathLike, data: object) -> None:
+    """Write ``data`` as indented JSON to ``path`` through an :class:`AtomicOutputFile` (no NaN / inf: use None)."""
+    target = AtomicOutputFile(path)
+    try:
+        with open(target.temp_path, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, indent=1, allow_nan=False)
+            fh.write("\n")
+        target.commit()
+    finally:
+        target.discard()

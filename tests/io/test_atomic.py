@@ -1,9 +1,10 @@
+import json
 import os
 import stat
 
 import pytest
 
-from stn_stab.io.atomic import AtomicOutputFile, temporary_name
+from stn_stab.io.atomic import AtomicOutputFile, temporary_name, write_json_atomically
 
 
 class TestTemporaryName:
@@ -61,3 +62,18 @@ class TestAtomicOutputFile:
         os.remove(out.temp_path)
         out.discard()
         assert os.listdir(tmp_path) == []
+
+
+class TestWriteJsonAtomically:
+    def test_writes_and_leaves_no_temporary(self, tmp_path):
+        path = tmp_path / "r.json"
+        write_json_atomically(path, {"a": [1, 2.5, None]})
+        assert json.loads(path.read_text()) == {"a": [1, 2.5, None]}
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["r.json"]
+
+    def test_nan_is_refused_and_the_old_file_kept(self, tmp_path):
+        path = tmp_path / "r.json"
+        path.write_text("old")
+        with pytest.raises(ValueError):
+            write_json_atomically(path, {"a": float("nan")})
+        assert path.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["r.json"]
