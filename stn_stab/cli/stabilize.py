@@ -29,6 +29,8 @@ from stn_stab.cli._command import (
     run_reporting_errors,
 )
 from stn_stab.io import AtomicOutputFile, VideoError, VideoReader, VideoWriter, check_output_path, probe_video
+from stn_stab.io.errors import OutputPathError
+from stn_stab.io.paths import check_writable_file, same_file
 from stn_stab.io.prefetch import prefetch
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
@@ -102,29 +104,17 @@ def _check_args(args: argparse.Namespace) -> None:
             raise StabilizeError(f"{flag} {path}: expected one of {', '.join(exts)}")
 
 
-def _same_file(a: str, b: str) -> bool:
-    if os.path.realpath(a) == os.path.realpath(b):
-        return True
-    try:  # hard links
-        return os.path.samefile(a, b)
-    except OSError:
-        return False
-
-
 def _check_side_output(flag: str, path: Optional[str], args: argparse.Namespace) -> None:
     """A ``--transforms`` / ``--plot`` file must be writable and must not be the input or the output."""
     if path is None:
         return
     for other, name in ((args.input, "the input"), (args.output, "the output video")):
-        if _same_file(path, other):
+        if same_file(path, other):
             raise StabilizeError(f"{flag} {path}: is {name}; choose another name")
-    if os.path.isdir(path):
-        raise StabilizeError(f"{flag} {path}: is a folder, not a file")
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise StabilizeError(f"{flag} {path}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise StabilizeError(f"{flag} {path}: folder {folder} is not writable")
+    try:
+        check_writable_file(path)
+    except OutputPathError as err:
+        raise StabilizeError(f"{flag} {err}") from None
 
 
 def _device(name: str) -> torch.device:

@@ -5,7 +5,8 @@ from typing import Tuple, Union
 
 from stn_stab.io.errors import OutputPathError
 
-__all__ = ["SUPPORTED_OUTPUT_EXTENSIONS", "check_output_target", "check_output_path"]
+__all__ = ["SUPPORTED_OUTPUT_EXTENSIONS", "check_output_path", "check_output_target", "check_writable_file",
+           "same_file"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -30,6 +31,16 @@ def check_output_target(output_path: PathLike) -> None:
         shown = ext if ext else "no extension"
         allowed = ", ".join(SUPPORTED_OUTPUT_EXTENSIONS)
         raise OutputPathError(f"{output}: unsupported output extension ({shown}); use one of {allowed}")
+    check_writable_file(output)
+
+
+def check_writable_file(path: PathLike) -> None:
+    """Check that a file can be created (or replaced) at ``path``: any output, a video or a side file.
+
+    Raises:
+        OutputPathError: the path is a folder, or its folder is missing, not a folder or not writable.
+    """
+    output = os.fspath(path)
     if os.path.isdir(output):
         raise OutputPathError(f"{output}: is a folder, not a file")
     folder = os.path.dirname(os.path.abspath(output))
@@ -41,7 +52,8 @@ def check_output_target(output_path: PathLike) -> None:
         raise OutputPathError(f"{output}: output folder {folder} is not writable")
 
 
-def _same_file(a: str, b: str) -> bool:
+def same_file(a: PathLike, b: PathLike) -> bool:
+    """Whether ``a`` and ``b`` name the same file (symlinks, hard links); False when either does not exist."""
     if os.path.realpath(a) == os.path.realpath(b):
         return True
     try:  # also catches hard links and case-insensitive file systems
@@ -63,6 +75,6 @@ def check_output_path(input_path: PathLike, output_path: PathLike) -> None:
     """
     output = os.fspath(output_path)
     source = os.fspath(input_path)
-    if _same_file(source, output):
+    if same_file(source, output):
         raise OutputPathError(f"{output}: output is the input file itself ({source}); choose another name")
     check_output_target(output)
