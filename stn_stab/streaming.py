@@ -12,6 +12,7 @@ from torch import Tensor
 from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies
 from stn_stab.stabilizer import StabilizerModule, crop_offset
 from stn_stab.synthesis.opencv_warp import warp_perspective_uint8
+from stn_stab.synthesis.yuv420_render import render_i420
 
 
 class StreamedMotion:
@@ -95,19 +96,24 @@ def _render_warp_uint8(frames: Tensor, stable_homo_cur: Tensor, crop_ratio: floa
 
 
 @torch.no_grad()
-def render_stream(batches: Iterable[Tensor], module: StabilizerModule, corrections: Tensor) -> Iterator[Tensor]:
+def render_stream(batches: Iterable[Tensor], module: StabilizerModule, corrections: Tensor,
+                  black_level: int = 16) -> Iterator[Tensor]:
     """Render consecutive frame batches with their planned corrections ``(T, 3, 3)``.
 
     Float frames go through :meth:`StabilizerModule.render`. uint8 frames stay uint8: whole-pixel shifts for the
     translate systems, ``cv2.warpPerspective`` (:func:`~stn_stab.synthesis.opencv_warp.warp_perspective_uint8`,
-    CPU) for the warp systems.
+    CPU) for the warp systems. Packed I420 batches ``(N, H * 3 // 2, W)`` uint8 (3-D) are rendered plane by
+    plane (:func:`~stn_stab.synthesis.yuv420_render.render_i420`, luma ``black_level`` outside the frame) and
+    stay packed I420.
     """
     start = 0
     for frames in batches:
         stop = start + frames.shape[0]
         if stop > corrections.shape[0]:
             raise ValueError(f"the stream has more frames than the plan ({corrections.shape[0]})")
-        if frames.dtype == torch.uint8 and module.synthesis == "warp":
+        if frames.dtype == torch.uint8 and frames.dim() == 3:
+            yield render_i420(frames, corrections[start:stop], module.synthesis, module.crop_ratio, black_level)
+        elif frames.dtype == torch.uint8 and module.synthesis == "warp":
             yield _render_warp_uint8(frames, corrections[start:stop], module.crop_ratio)
         else:
             dtype = frames.dtype if frames.is_floating_point() else torch.float32  # uint8: whole-pixel shifts

@@ -27,7 +27,8 @@ class TestEstimateStream:
         assert isinstance(motion, StreamedMotion) and motion.num_replaced == 0
         assert motion.past_homo_cur.shape == (9, len(lags), 3, 3)
         assert torch.equal(motion.valid, valid)
-        torch.testing.assert_close(motion.past_homo_cur, expected, atol=1e-5, rtol=0.0)
+        # pixel units: float32 sums over differently composed batches agree to ~1e-5 px
+        torch.testing.assert_close(motion.past_homo_cur, expected, atol=1e-4, rtol=0.0)
         assert counts == sizes
 
     def test_errors(self):

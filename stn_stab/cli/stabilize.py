@@ -31,6 +31,7 @@ from stn_stab.cli._command import (
 from stn_stab.io import AtomicOutputFile, VideoError, VideoReader, VideoWriter, check_output_path, probe_video
 from stn_stab.io.errors import OutputPathError
 from stn_stab.io.paths import check_writable_file, same_file
+from stn_stab.io.probe import ColorTags, VideoInfo
 from stn_stab.io.prefetch import prefetch
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
@@ -265,6 +266,17 @@ def write_plot(path: str, raw_path: Tensor, smooth_path: Tensor, time_s: List[fl
         plt.close(fig)
 
 
+def planar_color(info: VideoInfo) -> Optional[ColorTags]:
+    """The colour tags the planar (YUV) render path stores: the input's, when the input is YUV.
+
+    Its planes reach the encoder unconverted, so matrix, primaries, transfer and range stay the input's. Other
+    sources (RGB, grey, palette) are converted to limited-range YUV by FFmpeg and stay untagged.
+    """
+    if info.color is None or not info.pix_fmt.startswith(("yuv", "nv")):
+        return None
+    return info.color
+
+
 def _frames_of(reader: VideoReader, pts: Optional[List[int]] = None) -> Iterator[Tensor]:
     # decode the next batch in a thread while this one is estimated / rendered / encoded
     for batch in prefetch(reader, depth=2):
@@ -317,7 +329,8 @@ def stabilize_file(args: argparse.Namespace) -> dict:
     pts: List[int] = []
     with _progress(info.num_frames, "1/2 motion", show) as bar:
         # the motion pass needs only luma: let FFmpeg convert to grey (a third of the data of RGB)
-        reader = VideoReader(args.input, device=device, batch_size=args.batch_size, pixel_format="gray")
+        # (the stored luma plane as it is: the network standardises each image, so the range does not matter)
+        reader = VideoReader(args.input, device=device, batch_size=args.batch_size, pixel_format="luma")
         motion = estimate_stream(_frames_of(reader, pts), estimator, module.lags(), on_batch=bar.update)
     num_frames = motion.past_homo_cur.shape[0]
     if num_frames < 2:
@@ -364,17 +377,26 @@ def stabilize_file(args: argparse.Namespace) -> dict:
 
         # pass 2: render and encode
         with _progress(num_frames, "2/2 render", show) as bar:
-            # whole-pixel shifts (and, on the CPU, OpenCV's warp) work on uint8: no float copies of the frames
-            dtype = torch.uint8 if module.synthesis == "translate" or device.type == "cpu" else torch.float32
-            # a float warp batch holds frames, sampling grid and output at once: half the batch bounds memory
-            render_batch = args.batch_size if dtype == torch.uint8 else max(1, args.batch_size // 2)
-            reader = VideoReader(args.input, device=device, batch_size=render_batch, dtype=dtype)
+            planar = device.type == "cpu" and info.width % 2 == 0 and info.height % 2 == 0
+            if planar:
+                # the decoded YUV planes are moved as they are and encoded as they are: no colour conversions
+                reader = VideoReader(args.input, batch_size=args.batch_size, dtype=torch.uint8,
+                                     pixel_format="yuv420p")
+            else:
+                # whole-pixel shifts (and, on the CPU, OpenCV's warp) work on uint8: no float copies of the frames
+                dtype = torch.uint8 if module.synthesis == "translate" or device.type == "cpu" else torch.float32
+                # a float warp batch holds frames, sampling grid and output at once: half the batch bounds memory
+                render_batch = args.batch_size if dtype == torch.uint8 else max(1, args.batch_size // 2)
+                reader = VideoReader(args.input, device=device, batch_size=render_batch, dtype=dtype)
+            color = planar_color(info) if planar else None
             with VideoWriter(args.output, fps=info.fps_fraction if fps == info.fps else fps, width=out_w,
                              height=out_h, crf=args.crf, time_base=info.time_base, rotation=info.rotation or None,
-                             audio_from=args.input if info.has_audio else None) as writer:
+                             audio_from=args.input if info.has_audio else None, color=color) as writer:
+                write = writer.write_yuv420 if planar else writer.write
+                black = 0 if color is not None and color.full_range else 16
                 start = 0
-                for rendered in render_stream(_frames_of(reader), module, corrections):
-                    writer.write(rendered.cpu(), pts=pts[start:start + rendered.shape[0]])
+                for rendered in render_stream(_frames_of(reader), module, corrections, black_level=black):
+                    write(rendered.cpu(), pts=pts[start:start + rendered.shape[0]])
                     start += rendered.shape[0]
                     bar.update(rendered.shape[0])
         for side in side_files:

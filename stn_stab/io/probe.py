@@ -4,7 +4,7 @@ import os
 from collections import Counter
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Optional, Tuple, Union
+from typing import NamedTuple, Optional, Tuple, Union
 
 import av
 import av.error
@@ -51,6 +51,25 @@ class AudioInfo:
     stream_index: int
 
 
+class ColorTags(NamedTuple):
+    """A stream's colour description, as FFmpeg's enum values (``AVColorSpace``, ``AVColorRange``, ...)."""
+
+    colorspace: int
+    color_range: int
+    color_primaries: int
+    color_trc: int
+
+    @classmethod
+    def of(cls, frame: "av.VideoFrame") -> "ColorTags":
+        """The tags of a decoded frame."""
+        return cls(int(frame.colorspace), int(frame.color_range), int(frame.color_primaries), int(frame.color_trc))
+
+    @property
+    def full_range(self) -> bool:
+        """Luma spans 0-255 (JPEG range) rather than 16-235."""
+        return self.color_range == 2
+
+
 @dataclass(frozen=True)
 class VideoInfo:
     """What :func:`probe_video` found out about a video file.
@@ -78,6 +97,7 @@ class VideoInfo:
             ``rotate=90`` has ``rotation == -90``.
         audio: the first audio stream, ``None`` when the file has none.
         stream_index: index of the video stream in the container.
+        color: colour tags of the first frame (``None`` when none decoded).
     """
 
     path: str
@@ -97,6 +117,7 @@ class VideoInfo:
     rotation: int
     audio: Optional[AudioInfo]
     stream_index: int
+    color: Optional[ColorTags] = None
 
     @property
     def has_audio(self) -> bool:
@@ -322,4 +343,5 @@ def probe_video(path: PathLike, min_frames: int = 1) -> VideoInfo:
             rotation=_rotation(first_frame, stream),
             audio=_audio_info(container),
             stream_index=stream.index,
+            color=ColorTags.of(first_frame) if first_frame is not None else None,
         )

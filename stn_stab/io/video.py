@@ -22,6 +22,7 @@ from stn_stab.io.audio import AudioPassthrough
 from stn_stab.io.errors import CorruptVideoError
 from stn_stab.io.paths import check_output_path, check_output_target
 from stn_stab.io.probe import (
+    ColorTags,
     VideoInfo,
     ffmpeg_reason,
     normalise_rotation,
@@ -30,10 +31,18 @@ from stn_stab.io.probe import (
     select_video_stream,
 )
 
-__all__ = ["FrameBatch", "VideoReader", "VideoWriter", "VideoInfo", "probe_video"]
+__all__ = ["ColorTags", "FrameBatch", "VideoReader", "VideoWriter", "VideoInfo", "probe_video", "PIXEL_FORMATS"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 FrameRate = Union[int, float, Fraction]  # any numbers.Real
+
+#: What :class:`VideoReader` can yield: ``rgb24`` (RGB frames), ``gray`` (FFmpeg's full-range grey),
+#: ``luma`` (the stored luma plane as it is, no range conversion: the cheapest input of the motion pass) and
+#: ``yuv420p`` (packed I420 uint8 planes ``(N, H * 3 // 2, W)``, see :mod:`stn_stab.synthesis.yuv420_render`).
+PIXEL_FORMATS = ("rgb24", "gray", "luma", "yuv420p")
+# 8-bit formats whose first plane is the full-resolution luma
+_LUMA_FIRST_FORMATS = ("yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "nv12", "nv21",
+                       "yuva420p", "gray")
 
 # Encoders that take x264-style rate-control options.
 _CRF_CODECS = ("libx264", "libx264rgb", "libx265")
@@ -43,7 +52,9 @@ class FrameBatch(NamedTuple):
     """A batch of consecutive decoded frames.
 
     Attributes:
-        frames: ``(N, 3, H, W)`` RGB frames in ``[0, 1]`` (``N <= batch_size``), on the reader's device.
+        frames: ``(N, C, H, W)`` frames in ``[0, 1]`` (or uint8), ``C`` 3 for RGB and 1 for grey / luma
+            (``N <= batch_size``), on the reader's device; packed I420 ``(N, H * 3 // 2, W)`` uint8 for
+            ``yuv420p``.
         pts: the ``N`` presentation timestamps, ints in the stream's ``time_base``.
         index: index of ``frames[0]`` in the video (0 for the first frame).
     """
@@ -64,7 +75,7 @@ def _check_positive_int(name: str, value: object) -> int:
 class VideoReader:
     """Iterate over a video file in batches of RGB frames, decoding lazily.
 
-    Every pixel format is converted with ``frame.to_ndarray(format='rgb24')``: grey becomes R = G = B,
+    By default every pixel format is converted with ``frame.to_ndarray(format='rgb24')``: grey becomes R = G = B,
     alpha is dropped (not composited), and 10/12/16-bit video is reduced to 8 bits per channel before the
     division by 255. Decoding uses FFmpeg's threads (``thread_type='AUTO'``). Memory stays bounded: the
     reader keeps one ``uint8`` batch buffer and never references a batch it has yielded. Each ``iter()``
@@ -82,7 +93,10 @@ class VideoReader:
         device: device of the yielded frames (the ``uint8`` batch is moved before the float conversion).
         batch_size: most frames per batch; the last batch may be smaller.
         max_frames: stop after this many frames (``None``: read all).
-        dtype: floating dtype of the yielded frames.
+        dtype: floating dtype of the yielded frames, or ``torch.uint8``.
+        pixel_format: one of :data:`PIXEL_FORMATS`. ``luma`` and ``yuv420p`` skip FFmpeg's colour conversion
+            when the file stores 8-bit 4:2:0 (almost every H.264 file); other formats are converted
+            (``yuv420p`` then needs an even size).
 
     Attributes:
         info: the :class:`VideoInfo` of the file (probed on construction, so bad files fail early).
@@ -112,9 +126,10 @@ class VideoReader:
             _check_positive_int("max_frames", max_frames)
         if not isinstance(dtype, torch.dtype) or not (dtype.is_floating_point or dtype == torch.uint8):
             raise TypeError(f"dtype must be a floating torch.dtype or torch.uint8, got {dtype}")
-        if pixel_format not in ("rgb24", "gray"):
-            raise ValueError(f"pixel_format must be 'rgb24' or 'gray', got {pixel_format!r}")
-        # 'gray' lets FFmpeg convert straight to luma: a third of the data, for the motion pass
+        if pixel_format not in PIXEL_FORMATS:
+            raise ValueError(f"pixel_format must be one of {', '.join(PIXEL_FORMATS)}, got {pixel_format!r}")
+        if pixel_format == "yuv420p" and dtype != torch.uint8:
+            raise ValueError("pixel_format 'yuv420p' gives packed uint8 planes: use dtype=torch.uint8")
         self.pixel_format = pixel_format
         self.channels = 3 if pixel_format == "rgb24" else 1
         self.path = os.fspath(path)
@@ -123,6 +138,9 @@ class VideoReader:
         self.dtype = dtype
         self.info = probe_video(self.path, min_frames=0)
         self.time_base: Fraction = self.info.time_base
+        if pixel_format == "yuv420p" and (self.info.width % 2 or self.info.height % 2):
+            raise ValueError(f"{self.path}: {self.info.width}x{self.info.height} has an odd size, which 4:2:0 "
+                             "cannot hold; read it as 'rgb24'")
 
     @property
     def num_frames(self) -> int:
@@ -170,8 +188,19 @@ class VideoReader:
             stamp = round(previous + step) if previous is not None else round(index * step)
         return int(stamp)
 
+    def _frame_array(self, frame: "av.VideoFrame", width: int, height: int) -> np.ndarray:
+        if self.pixel_format == "luma" and frame.format.name in _LUMA_FIRST_FORMATS \
+                and frame.width == width and frame.height == height:
+            # the stored luma plane itself: no conversion (rows may be padded to the plane's line size)
+            plane = frame.planes[0]
+            return np.frombuffer(plane, np.uint8).reshape(height, plane.line_size)[:, :width]
+        fmt = "gray" if self.pixel_format == "luma" else self.pixel_format
+        return frame.to_ndarray(format=fmt, width=width, height=height)
+
     def _to_output(self, frames_u8: torch.Tensor) -> torch.Tensor:
         """``(N, H, W, C)`` uint8 -> ``(N, C, H, W)`` float in ``[0, 1]`` (or uint8) on the target device."""
+        if self.pixel_format == "yuv420p":  # packed planes (N, H * 3 / 2, W, 1): no channel axis
+            return frames_u8[..., 0].to(self.device, copy=True)
         frames = frames_u8.to(self.device).permute(0, 3, 1, 2)
         if self.dtype == torch.uint8:
             return frames.contiguous().clone() if frames.data_ptr() == frames_u8.data_ptr() else frames.contiguous()
@@ -186,15 +215,16 @@ class VideoReader:
             limit = self.max_frames if self.max_frames is not None else math.inf
             # One reusable buffer: the float conversion in _to_output copies, so a yielded batch never
             # aliases it.
-            buffer = torch.empty((self.batch_size, height, width, self.channels), dtype=torch.uint8)
+            rows = height * 3 // 2 if self.pixel_format == "yuv420p" else height
+            buffer = torch.empty((self.batch_size, rows, width, self.channels), dtype=torch.uint8)
             pts: List[int] = []
             first_index = 0
             index = 0
             previous: Optional[int] = None
             for frame in self._decoded_frames(container, stream):
                 # Frames are rescaled to the first frame's size should the resolution change mid-stream.
-                array = frame.to_ndarray(format=self.pixel_format, width=width, height=height)
-                buffer[len(pts)].copy_(torch.from_numpy(array).reshape(height, width, self.channels))
+                array = self._frame_array(frame, width, height)
+                buffer[len(pts)].copy_(torch.from_numpy(array).reshape(rows, width, self.channels))
                 previous = self._frame_pts(frame, previous, index)
                 pts.append(previous)
                 index += 1
@@ -273,6 +303,8 @@ class VideoWriter:
         rotation: display rotation to store, ``None`` or 0 for none.
         audio_from: file whose audio track is copied, ``None`` for no audio.
         options: extra encoder options, e.g. ``{"qp": "0"}``.
+        color: colour tags (matrix, range, primaries, transfer) to store: the input's (``info.color``) when
+            its YUV planes are written as they are (:meth:`write_yuv420`); ``None``: unspecified.
 
     Raises:
         TypeError, ValueError: bad arguments.
@@ -300,6 +332,7 @@ class VideoWriter:
         rotation: Optional[float] = None,
         audio_from: Optional[PathLike] = None,
         options: Optional[Dict[str, str]] = None,
+        color: Optional[ColorTags] = None,
     ) -> None:
         self.path = os.fspath(path)
         self.fps = _to_fraction("fps", fps)
@@ -344,6 +377,9 @@ class VideoWriter:
                 # frame-parallel encoding, as the ffmpeg command line does (PyAV's default is slice threads):
                 # 720p x264 veryfast encodes ~20 % faster on 2 cores
                 stream.codec_context.thread_type = "FRAME"
+            if color is not None:
+                for name, value in color._asdict().items():
+                    setattr(stream.codec_context, name, value)
             stream.codec_context.time_base = self.time_base
             stream.time_base = self.time_base  # a hint; the muxer may pick its own unit
             if rotation:
@@ -405,13 +441,16 @@ class VideoWriter:
             raise ValueError(
                 f"frames must have shape (N, 3, {self.height}, {self.width}), got {tuple(frames.shape)}"
             )
+        self._check_pts(frames.shape[0], pts)
+
+    def _check_pts(self, num: int, pts: Optional[List[int]]) -> None:
         with_pts = pts is not None
         if self._with_pts is not None and with_pts != self._with_pts:
             raise ValueError("give pts to every write() call or to none of them")
         if pts is None:
             return
-        if len(pts) != frames.shape[0]:
-            raise ValueError(f"got {len(pts)} pts for {frames.shape[0]} frames")
+        if len(pts) != num:
+            raise ValueError(f"got {len(pts)} pts for {num} frames")
         previous = self._last_pts
         for stamp in pts:
             if isinstance(stamp, bool) or not isinstance(stamp, (int, np.integer)):
@@ -433,15 +472,40 @@ class VideoWriter:
             ValueError: wrong shape, pts count or order, or the writer is closed.
         """
         self._check_write_args(frames, pts)
+        self._encode(self._frames_to_uint8(frames), "rgb24", pts)
+
+    def write_yuv420(self, frames: torch.Tensor, pts: Optional[List[int]] = None) -> None:
+        """Encode a batch of packed I420 frames (``yuv420p`` planes, no colour conversion).
+
+        Args:
+            frames: ``(N, height * 3 // 2, width)`` uint8 (see :mod:`stn_stab.synthesis.yuv420_render`); the
+                writer's ``pix_fmt`` must be ``yuv420p`` and its size even.
+            pts: as for :meth:`write`.
+
+        Raises:
+            TypeError, ValueError: as for :meth:`write`.
+        """
+        if self._closed:
+            raise ValueError(f"{self.path}: write_yuv420() on a closed VideoWriter")
+        if not isinstance(frames, torch.Tensor) or frames.dtype != torch.uint8:
+            raise TypeError("frames must be a uint8 torch.Tensor of packed I420 planes")
+        if self._stream.pix_fmt != "yuv420p" or self.output_size != (self.width, self.height):
+            raise ValueError("write_yuv420 needs a yuv420p writer of an even size")
+        if frames.dim() != 3 or tuple(frames.shape[1:]) != (self.height * 3 // 2, self.width):
+            raise ValueError(f"frames must have shape (N, {self.height * 3 // 2}, {self.width}), "
+                             f"got {tuple(frames.shape)}")
+        self._check_pts(frames.shape[0], pts)
+        self._encode(frames.detach().cpu().contiguous().numpy(), "yuv420p", pts)
+
+    def _encode(self, images: np.ndarray, pix_fmt: str, pts: Optional[List[int]]) -> None:
         self._with_pts = pts is not None
         try:
-            images = self._frames_to_uint8(frames)
             for i in range(images.shape[0]):
                 if pts is not None:
                     stamp = int(pts[i])
                 else:  # frame number -> time_base units (the identity when time_base == 1 / fps)
                     stamp = round(self.frames_written / (self.fps * self.time_base))
-                frame = av.VideoFrame.from_ndarray(images[i], format="rgb24")
+                frame = av.VideoFrame.from_ndarray(images[i], format=pix_fmt)
                 frame.pts = stamp
                 frame.time_base = self.time_base
                 for packet in self._stream.encode(frame):

@@ -96,19 +96,20 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
             clipped = residual.abs().clamp(max=cost_clip)
             cost = (clipped * clipped * overlap).sum(dim=1) / overlap.sum(dim=1).clamp_min(1.0)
             break
-        uw = u / w
-        vw = v / w
         iw = 1.0 / w
-        zeros = torch.zeros_like(xp)
-        jx = torch.stack([uw, vw, iw, zeros, zeros, zeros, -uw * xp, -vw * xp], dim=-1)
-        jy = torch.stack([zeros, zeros, zeros, uw, vw, iw, -uw * yp, -vw * yp], dim=-1)
-        jac = wgx[..., None] * jx + wgy[..., None] * jy                           # (B, N, 8)
+        uw = u * iw
+        vw = v * iw
+        # d(warped)/d(g) = gx * d(xp)/dg + gy * d(yp)/dg, one row per parameter; the last two share
+        # gx * xp + gy * yp. Built row-major (B, 8, N): no zero rows, one pass over the pixels per row.
+        radial = wgx * xp + wgy * yp
+        jac_t = torch.stack([wgx * uw, wgx * vw, wgx * iw, wgy * uw, wgy * vw, wgy * iw,
+                             -radial * uw, -radial * vw], dim=1)                   # (B, 8, N)
         abs_r = residual.abs()
         robust = torch.where(abs_r <= huber, torch.ones_like(abs_r), huber / abs_r.clamp_min(1e-12))
         weight = robust * inside * inner
-        jw = jac * weight[..., None]
-        normal = jw.transpose(1, 2) @ jac                                          # (B, 8, 8)
-        rhs = -(jw.transpose(1, 2) @ residual[..., None])                         # (B, 8, 1)
+        jw_t = jac_t * weight[:, None, :]
+        normal = jw_t @ jac_t.transpose(1, 2)                                      # (B, 8, 8)
+        rhs = -(jw_t @ residual[..., None])                                       # (B, 8, 1)
         diag = torch.diagonal(normal, dim1=1, dim2=2)
         normal = normal + damping * torch.diag_embed(diag) + 1e-6 * eye8
         step = torch.linalg.solve(normal, rhs).squeeze(-1)

@@ -17,15 +17,15 @@ import numpy as np
 import pytest
 import torch
 
+from stn_stab import streaming
 from stn_stab.cli import stabilize
 from stn_stab.io import probe_video
 from stn_stab.motion.estimator import MotionEstimator
-from stn_stab.stabilizer import StabilizerModule
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-# render failures are simulated in StabilizerModule.render, which the CPU warp path (OpenCV) does not call
+# render failures are simulated in streaming.render_i420: the CPU render of every even-sized clip
 TRANSLATE = ("--method", "translation-filter")
 
 
@@ -435,16 +435,16 @@ class TestExistingOutput:
         output = self.make_existing(tmp_path)
         transforms = self.make_existing(tmp_path, "t.json", b"{}")
         digests = helpers.sha256(output), helpers.sha256(transforms)
-        real_render = StabilizerModule.render
+        real_render = streaming.render_i420  # the CPU render of an even-sized clip: planar YUV
         calls = []
 
-        def render_then_fail(module, frames, corrections):
+        def render_then_fail(frames, *args):
             calls.append(frames.shape[0])
             if len(calls) == 2:  # the first batch is encoded already
                 raise RuntimeError("simulated failure in the second batch")
-            return real_render(module, frames, corrections)
+            return real_render(frames, *args)
 
-        monkeypatch.setattr(StabilizerModule, "render", render_then_fail)
+        monkeypatch.setattr(streaming, "render_i420", render_then_fail)
         result = helpers.run_stabilize(plain_mp4.path, output, "--transforms", transforms, *TRANSLATE)
         helpers.assert_one_line_error(result, "RuntimeError: simulated failure in the second batch", code=1)
         assert "internal error" in result.err and "--debug" in result.err
@@ -456,23 +456,72 @@ class TestExistingOutput:
         output = self.make_existing(tmp_path)
         digest = helpers.sha256(output)
 
-        def interrupt(module, frames, corrections):
+        def interrupt(*args):
             raise KeyboardInterrupt
 
-        monkeypatch.setattr(StabilizerModule, "render", interrupt)
+        monkeypatch.setattr(streaming, "render_i420", interrupt)
         result = helpers.run_stabilize(plain_mp4.path, output, *TRANSLATE)
         assert result.code == 130
         assert result.err_lines == ["stn-stab: interrupted; no output written"]
         assert helpers.sha256(output) == digest
 
     def test_debug_shows_the_traceback(self, plain_mp4, tmp_path, helpers, monkeypatch):
-        def fail(module, frames, corrections):
+        def fail(*args):
             raise RuntimeError("boom")
 
-        monkeypatch.setattr(StabilizerModule, "render", fail)
+        monkeypatch.setattr(streaming, "render_i420", fail)
         with pytest.raises(RuntimeError, match="boom"):
             helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--debug", *TRANSLATE)
         assert os.listdir(tmp_path) == []
+
+
+def decode_planes(path):
+    """Reference decoder: (T, H * 3 / 2, W) packed yuv420p planes with plain PyAV."""
+    with av.open(path) as container:
+        return np.stack([f.to_ndarray(format="yuv420p") for f in container.decode(video=0)])
+
+
+class TestPlanarRender:
+    """Even-sized clips on the CPU are rendered on their YUV planes, without colour conversions."""
+
+    def test_translation_luma_is_an_exact_whole_pixel_copy(self, tmp_path, helpers):
+        clip = helpers.encode_clip(str(tmp_path / "shaky.mp4"), helpers.scene_frames(8, seed=2, shaky=True))
+        output, transforms = str(tmp_path / "o.mkv"), str(tmp_path / "t.json")
+        result = helpers.run_stabilize(clip.path, output, "--transforms", transforms, "--crf", "0", *TRANSLATE)
+        assert result.code == 0, result.err
+        with open(transforms) as handle:
+            shifts = [np.round(np.array(f["correction"]).reshape(3, 3)[:2, 2]).astype(int)
+                      for f in json.load(handle)["frames"]]
+        assert any(abs(s).max() >= 1 for s in shifts)
+        src, out = decode_planes(clip.path)[:, :72], decode_planes(output)[:, :66]  # luma rows
+        for t, (dx, dy) in enumerate(shifts):
+            # output pixel (y, x) is input pixel (y + 3 - dy, x + 4 - dx): the 4 / 3 px crop after the shift
+            expected = np.full((66, 88), 16, np.uint8)
+            for y in range(66):
+                for x in range(88):
+                    sy, sx = y + 3 - dy, x + 4 - dx
+                    if 0 <= sy < 72 and 0 <= sx < 96:
+                        expected[y, x] = src[t, sy, sx]
+            np.testing.assert_array_equal(out[t], expected)  # crf 0: lossless, so bit-exact
+
+    def test_colour_tags_kept(self, tmp_path, helpers):
+        path = str(tmp_path / "bt709.mp4")
+        with av.open(path, "w") as container:
+            stream = container.add_stream("libx264", rate=25, options={"crf": "18"})
+            stream.width, stream.height, stream.pix_fmt = 96, 72, "yuv420p"
+            ctx = stream.codec_context
+            ctx.colorspace, ctx.color_primaries, ctx.color_trc, ctx.color_range = 1, 1, 1, 1  # BT.709, limited
+            for i, frame in enumerate(helpers.scene_frames(6, seed=3, shaky=True)):
+                video_frame = av.VideoFrame.from_ndarray(frame, format="rgb24").reformat(format="yuv420p")
+                video_frame.pts = i
+                for packet in stream.encode(video_frame):
+                    container.mux(packet)
+            for packet in stream.encode(None):
+                container.mux(packet)
+        output = str(tmp_path / "o.mp4")
+        assert helpers.run_stabilize(path, output).code == 0
+        assert probe_video(output).color == probe_video(path).color
+        assert probe_video(output).color.colorspace == 1
 
 
 class TestNonFiniteMotion:

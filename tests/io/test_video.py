@@ -518,3 +518,79 @@ class TestReaderFormats:
         assert (grey.frames - luma).abs().mean() < 0.03  # FFmpeg's own luma (limited range rounding)
         with pytest.raises(ValueError):
             VideoReader(square_mp4.path, pixel_format="yuv420p")
+
+
+def reference_planes(path: str) -> np.ndarray:
+    """Every frame of ``path`` as PyAV's packed yuv420p array ``(T, H * 3 / 2, W)``."""
+    with av.open(path) as container:
+        return np.stack([f.to_ndarray(format="yuv420p") for f in container.decode(video=0)])
+
+
+class TestPlanarFormats:
+    def test_luma_is_the_stored_plane(self, square_mp4):
+        luma = torch.cat([b.frames for b in VideoReader(square_mp4.path, batch_size=8, pixel_format="luma",
+                                                        dtype=torch.uint8)])
+        planes = reference_planes(square_mp4.path)
+        assert luma.shape == (30, 1, 48, 64)
+        np.testing.assert_array_equal(luma[:, 0].numpy(), planes[:, :48])  # limited range, unconverted
+        grey = next(iter(VideoReader(square_mp4.path, batch_size=8, pixel_format="gray", dtype=torch.uint8)))
+        assert not torch.equal(grey.frames, luma[:8])  # 'gray' is FFmpeg's full-range conversion
+
+    def test_luma_of_a_ten_bit_file_is_converted(self, tenbit_clip):
+        luma = next(iter(VideoReader(tenbit_clip.path, batch_size=4, pixel_format="luma")))
+        grey = next(iter(VideoReader(tenbit_clip.path, batch_size=4, pixel_format="gray")))
+        assert torch.equal(luma.frames, grey.frames)
+
+    def test_yuv420p_is_packed_i420(self, square_mp4):
+        batches = list(VideoReader(square_mp4.path, batch_size=8, pixel_format="yuv420p", dtype=torch.uint8))
+        frames = torch.cat([b.frames for b in batches])
+        assert frames.shape == (30, 72, 64) and frames.dtype == torch.uint8
+        np.testing.assert_array_equal(frames.numpy(), reference_planes(square_mp4.path))
+        assert batches[0].frames.data_ptr() != batches[1].frames.data_ptr()
+
+    def test_yuv420p_errors(self, square_mp4, odd_size_mkv):
+        with pytest.raises(ValueError, match="uint8"):
+            VideoReader(square_mp4.path, pixel_format="yuv420p")
+        with pytest.raises(ValueError, match="odd size"):
+            VideoReader(odd_size_mkv.path, pixel_format="yuv420p", dtype=torch.uint8)
+        with pytest.raises(ValueError, match="pixel_format"):
+            VideoReader(square_mp4.path, pixel_format="bgr24")
+
+    def test_write_yuv420_lossless_round_trip(self, helpers, tmp_path):
+        source = helpers.noise_frames(5, seed=3)
+        src_path = str(tmp_path / "src.mkv")
+        with VideoWriter(src_path, 25, 64, 48, crf=0) as writer:  # x264 crf 0: lossless in yuv420p
+            writer.write(torch.from_numpy(source).permute(0, 3, 1, 2))
+        planes = torch.from_numpy(reference_planes(src_path))
+        info = probe_video(src_path)
+        out = str(tmp_path / "out.mkv")
+        with VideoWriter(out, 25, 64, 48, crf=0, color=info.color) as writer:
+            writer.write_yuv420(planes[:2], pts=[0, 1])
+            writer.write_yuv420(planes[2:], pts=[2, 3, 4])
+        np.testing.assert_array_equal(reference_planes(out), planes.numpy())
+        assert probe_video(out).color == info.color
+
+    def test_color_tags_are_stored(self, helpers, tmp_path):
+        from stn_stab.io.probe import ColorTags
+
+        tags = ColorTags(colorspace=1, color_range=2, color_primaries=1, color_trc=1)  # BT.709, full range
+        out = str(tmp_path / "tagged.mp4")
+        planes = torch.full((2, 72, 64), 128, dtype=torch.uint8)
+        with VideoWriter(out, 25, 64, 48, color=tags) as writer:
+            writer.write_yuv420(planes)
+        assert probe_video(out).color == tags and tags.full_range
+
+    def test_write_yuv420_errors(self, tmp_path):
+        out = str(tmp_path / "bad.mp4")
+        with VideoWriter(out, 25, 64, 48) as writer:
+            with pytest.raises(TypeError, match="uint8"):
+                writer.write_yuv420(torch.zeros(1, 72, 64))
+            writer.write_yuv420(torch.zeros(1, 72, 64, dtype=torch.uint8))
+        with VideoWriter(out, 25, 64, 48) as writer:
+            with pytest.raises(ValueError, match="shape"):
+                writer.write_yuv420(torch.zeros(1, 48, 64, dtype=torch.uint8))
+            writer.write_yuv420(torch.zeros(1, 72, 64, dtype=torch.uint8))  # still usable
+        with VideoWriter(str(tmp_path / "odd.mkv"), 25, 63, 48, pix_fmt="yuv444p") as writer:
+            with pytest.raises(ValueError, match="yuv420p"):
+                writer.write_yuv420(torch.zeros(1, 72, 64, dtype=torch.uint8))
+            writer.write(torch.zeros(1, 3, 48, 63))

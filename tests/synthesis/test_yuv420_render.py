@@ -1,0 +1,137 @@
+import numpy as np
+import pytest
+import torch
+
+from stn_stab.stabilizer import crop_offset
+from stn_stab.synthesis.integer_translate import integer_translate
+from stn_stab.synthesis.opencv_warp import warp_perspective_uint8
+from stn_stab.synthesis.yuv420_render import chroma_homography, pack_i420, render_i420, split_i420
+
+
+def planes(num: int = 3, height: int = 48, width: int = 64, seed: int = 0):
+    gen = torch.Generator().manual_seed(seed)
+    y = torch.randint(0, 256, (num, height, width), generator=gen, dtype=torch.uint8)
+    u = torch.randint(0, 256, (num, height // 2, width // 2), generator=gen, dtype=torch.uint8)
+    v = torch.randint(0, 256, (num, height // 2, width // 2), generator=gen, dtype=torch.uint8)
+    return y, u, v
+
+
+def packed(y, u, v) -> torch.Tensor:
+    return torch.from_numpy(np.stack([pack_i420(y[i].numpy(), u[i].numpy(), v[i].numpy()) for i in range(len(y))]))
+
+
+def translations(shifts) -> torch.Tensor:
+    homo = torch.eye(3).repeat(len(shifts), 1, 1)
+    homo[:, 0, 2] = torch.tensor([s[0] for s in shifts], dtype=torch.float32)
+    homo[:, 1, 2] = torch.tensor([s[1] for s in shifts], dtype=torch.float32)
+    return homo
+
+
+class TestSplitPack:
+    @pytest.mark.parametrize("height", [48, 50])  # H / 2 odd: chroma planes straddle rows
+    def test_round_trip(self, height):
+        y, u, v = planes(height=height)
+        frames = packed(y, u, v)
+        assert frames.shape == (3, height * 3 // 2, 64)
+        y2, u2, v2 = split_i420(frames)
+        assert torch.equal(y2, y) and torch.equal(u2, u) and torch.equal(v2, v)
+
+    def test_matches_pyav_layout(self):
+        av = pytest.importorskip("av")
+        y, u, v = planes(num=1)
+        frame = av.VideoFrame.from_ndarray(packed(y, u, v)[0].numpy(), format="yuv420p")
+        assert np.array_equal(np.frombuffer(frame.planes[0], np.uint8).reshape(48, -1)[:, :64], y[0].numpy())
+        assert np.array_equal(np.frombuffer(frame.planes[1], np.uint8).reshape(24, -1)[:, :32], u[0].numpy())
+        assert np.array_equal(np.frombuffer(frame.planes[2], np.uint8).reshape(24, -1)[:, :32], v[0].numpy())
+
+    def test_errors(self):
+        with pytest.raises(ValueError, match="I420"):
+            split_i420(torch.zeros(2, 10, 8, dtype=torch.uint8))  # 10 rows is not 3 H / 2
+        with pytest.raises(ValueError, match="I420"):
+            split_i420(torch.zeros(2, 9, 7, dtype=torch.uint8))
+
+
+class TestChromaHomography:
+    def test_translation_halves(self):
+        homo = translations([(6.0, -4.0), (3.0, 1.0)]).double()
+        chroma = chroma_homography(homo)
+        assert torch.allclose(chroma[:, :2, :2], torch.eye(2, dtype=torch.float64).expand(2, 2, 2))
+        assert torch.allclose(chroma[:, :2, 2], homo[:, :2, 2] / 2)
+
+    def test_maps_sample_positions(self):
+        # a chroma sample at luma (2i + sx, 2j + 0.5) must land where the luma homography sends that point
+        gen = torch.Generator().manual_seed(3)
+        homo = torch.eye(3, dtype=torch.float64) + 0.01 * torch.randn(3, 3, generator=gen, dtype=torch.float64)
+        homo[2, 2] = 1.0
+        for siting in (0.0, 0.5):
+            chroma = chroma_homography(homo[None], siting)[0]
+            i, j = 5.0, 7.0
+            luma_in = torch.tensor([2 * i + siting, 2 * j + 0.5, 1.0], dtype=torch.float64)
+            luma_out = homo @ luma_in
+            luma_out = luma_out / luma_out[2]
+            c = chroma @ torch.tensor([i, j, 1.0], dtype=torch.float64)
+            c = c / c[2]
+            assert torch.allclose(torch.stack([2 * c[0] + siting, 2 * c[1] + 0.5]), luma_out[:2], atol=1e-9)
+
+
+class TestRenderI420:
+    def test_translate_luma_equals_integer_translate(self):
+        y, u, v = planes()
+        homo = translations([(3.4, -2.6), (-7.0, 5.0), (0.5, 1.5)])  # ties round to even, as torch.round
+        out = render_i420(packed(y, u, v), homo, "translate", 0.1, black_level=0)
+        top, left, out_h, out_w = crop_offset(48, 64, 0.1)
+        expected = integer_translate(y[:, None], homo[:, :2, 2])[:, 0, top:top + out_h, left:left + out_w]
+        out_y, out_u, _ = split_i420(out)
+        assert out.shape == (3, out_h * 3 // 2, out_w)
+        assert torch.equal(out_y, expected)
+
+    def test_translate_even_shift_moves_chroma_exactly(self):
+        y, u, v = planes()
+        out = render_i420(packed(y, u, v), translations([(4.0, -2.0)] * 3), "translate", 0.0)
+        _, out_u, out_v = split_i420(out)
+        # content moves 2 chroma samples right and 1 up; new columns / rows are neutral
+        assert torch.equal(out_u[:, :-1, 2:], u[:, 1:, :-2]) and torch.equal(out_v[:, :-1, 2:], v[:, 1:, :-2])
+        assert out_u[:, :, :2].eq(128).all() and out_u[:, -1].eq(128).all()
+
+    def test_translate_odd_shift_averages_chroma(self):
+        y, u, v = planes(num=1)
+        out = render_i420(packed(y, u, v), translations([(1.0, 0.0)]), "translate", 0.0)
+        _, out_u, _ = split_i420(out)
+        # half a chroma sample: the mean of the two neighbours (OpenCV's 1/32 fixed-point weights round)
+        mean = (u[0, :, :-1].int() + u[0, :, 1:].int()) / 2.0
+        assert (out_u[0, :, 1:].double() - mean).abs().max() <= 1.0
+
+    def test_warp_luma_equals_opencv_rgb_path(self):
+        y, u, v = planes()
+        gen = torch.Generator().manual_seed(1)
+        homo = torch.eye(3, dtype=torch.float64).repeat(3, 1, 1)
+        homo[:, :2, :2] += 0.02 * torch.randn(3, 2, 2, generator=gen, dtype=torch.float64)
+        homo[:, :2, 2] = 8.0 * torch.randn(3, 2, generator=gen, dtype=torch.float64)
+        out = render_i420(packed(y, u, v), homo, "warp", 0.1, black_level=16)
+        top, left, out_h, out_w = crop_offset(48, 64, 0.1)
+        crop = torch.eye(3, dtype=torch.float64)
+        crop[0, 2], crop[1, 2] = -float(left), -float(top)
+        # the CLI's uint8 RGB path warps every channel like this; black there is 0, here the luma black level
+        expected = warp_perspective_uint8(y[:, None], crop @ homo, (out_h, out_w))[:, 0]
+        out_y, _, _ = split_i420(out)
+        coverage = warp_perspective_uint8(torch.full_like(y[:, None], 255), crop @ homo, (out_h, out_w))[:, 0]
+        inside, outside = coverage == 255, coverage == 0
+        assert inside.float().mean() > 0.6 and outside.sum() > 0
+        assert torch.equal(out_y[inside], expected[inside])
+        assert out_y[outside].eq(16).all()
+
+    def test_identity_is_exact(self):
+        y, u, v = planes()
+        frames = packed(y, u, v)
+        eye = torch.eye(3).repeat(3, 1, 1)
+        for synthesis in ("translate", "warp"):
+            assert torch.equal(render_i420(frames, eye, synthesis, 0.0), frames)
+
+    def test_errors(self):
+        frames = packed(*planes())
+        with pytest.raises(TypeError, match="uint8"):
+            render_i420(frames.float(), torch.eye(3).repeat(3, 1, 1), "warp", 0.1)
+        with pytest.raises(ValueError, match="shape"):
+            render_i420(frames, torch.eye(3).repeat(2, 1, 1), "warp", 0.1)
+        with pytest.raises(ValueError, match="synthesis"):
+            render_i420(frames, torch.eye(3).repeat(3, 1, 1), "rotate", 0.1)
