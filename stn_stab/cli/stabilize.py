@@ -31,8 +31,8 @@ from stn_stab.cli._command import (
 from stn_stab.io import AtomicOutputFile, VideoError, VideoReader, VideoWriter, check_output_path, probe_video
 from stn_stab.io.errors import OutputPathError
 from stn_stab.io.paths import check_writable_file, same_file
-from stn_stab.io.probe import ColorTags, VideoInfo
 from stn_stab.io.prefetch import prefetch
+from stn_stab.io.probe import ColorTags, VideoInfo
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
 from stn_stab.stabilizer import StabilizerModule, describe
