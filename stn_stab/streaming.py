@@ -25,9 +25,33 @@ class StreamedMotion:
         self.num_replaced = num_replaced
 
 
+def motion_shrink_factor(height: int, width: int, min_height: int = 240, min_width: int = 320) -> int:
+    """The largest integer factor that keeps a ``height x width`` frame at least ``min_height x min_width``.
+
+    The motion estimator works at 120 px of height; frames shrunk first by this factor (``VideoReader``'s
+    ``shrink``: block means in C on uint8) keep at least twice that, so the estimator's own antialiased resize
+    still does the final reduction, on 1/9 of the pixels of a 720p frame. 1 for frames already that small.
+    """
+    return max(1, min(height // min_height, width // min_width))
+
+
+def shrunk_to_frame_pixels(homo: Tensor, factor: int) -> Tensor:
+    """Pixel homographies ``(N, ..., 3, 3)`` of shrunk frames to the frames' own pixels.
+
+    Shrunk pixel ``(j, i)`` is the mean of a ``factor x factor`` block centred on frame pixel
+    ``(factor * (j + 0.5) - 0.5, factor * (i + 0.5) - 0.5)`` (the ``align_corners=False`` convention).
+    """
+    if factor == 1:
+        return homo
+    offset = (factor - 1) / 2.0
+    frame_from_shrunk = torch.tensor([[factor, 0.0, offset], [0.0, factor, offset], [0.0, 0.0, 1.0]],
+                                     dtype=homo.dtype, device=homo.device)
+    return frame_from_shrunk @ homo @ torch.linalg.inv(frame_from_shrunk)
+
+
 @torch.no_grad()
 def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags: List[int],
-                    on_batch: Optional[Callable[[int], None]] = None) -> StreamedMotion:
+                    on_batch: Optional[Callable[[int], None]] = None, shrink: int = 1) -> StreamedMotion:
     """Estimate the lagged motion of a video given as an iterable of frame batches ``(N, C, H, W)``.
 
     Args:
@@ -35,9 +59,11 @@ def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags:
         estimator: the motion estimator.
         lags: frame lags to estimate (e.g. ``[1]`` or ``1..20``).
         on_batch: called with the number of frames after each batch (progress bars).
+        shrink: the batches are the video's frames shrunk by this integer factor (block means, as
+            ``VideoReader(shrink=...)`` reads them); the motion is then given in the full-size frames' pixels.
 
     Returns:
-        The motion, as :meth:`MotionEstimator.lagged` would give on the whole video.
+        The motion, as :meth:`MotionEstimator.lagged` would give on the whole video (on the shrunk frames).
     """
     max_lag = max(lags)
     history: Optional[Tensor] = None        # prepared frames t - max_lag .. t - 1
@@ -69,7 +95,8 @@ def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags:
                     slots.append((j, k))
         if slots:
             homo = estimator.estimate_pairs(window[ref_idx], window[cur_idx])
-            homo, bad = sanitize_homographies(estimator.to_pixels(homo, height, width))
+            homo = shrunk_to_frame_pixels(estimator.to_pixels(homo, height, width), shrink)
+            homo, bad = sanitize_homographies(homo)
             replaced += bad
             rows_j = torch.tensor([s[0] for s in slots], device=frames.device)
             cols_k = torch.tensor([s[1] for s in slots], device=frames.device)

@@ -1,7 +1,14 @@
 import pytest
 import torch
 
-from stn_stab.streaming import StreamedMotion, estimate_stream, render_stream
+from stn_stab.motion.estimator import MotionEstimator
+from stn_stab.streaming import (
+    StreamedMotion,
+    estimate_stream,
+    motion_shrink_factor,
+    render_stream,
+    shrunk_to_frame_pixels,
+)
 
 from .test_stabilizer import tiny_estimator, tiny_module, video
 
@@ -70,3 +77,42 @@ class TestRenderStream:
         frames = video(3)
         with pytest.raises(ValueError, match="more frames"):
             list(render_stream(batches(frames, [2, 1]), module, torch.eye(3).repeat(2, 1, 1)))
+
+
+class TestShrink:
+    def test_factor(self):
+        assert motion_shrink_factor(720, 1280) == 3
+        assert motion_shrink_factor(1080, 1920) == 4
+        assert motion_shrink_factor(2160, 3840) == 9
+        assert motion_shrink_factor(200, 640) == 1  # already near the estimator's 120 px
+        assert motion_shrink_factor(1280, 720) == 2  # portrait: the width limits it
+
+    def test_shrunk_pixels_map_to_frame_pixels(self):
+        # a block centred on frame pixel k (j + 0.5) - 0.5: a motion sending shrunk (j, i) to (j', i') sends
+        # those block centres to each other
+        gen = torch.Generator().manual_seed(0)
+        homo = torch.eye(3, dtype=torch.float64) + 0.01 * torch.randn(3, 3, generator=gen, dtype=torch.float64)
+        factor = 3
+        frame = shrunk_to_frame_pixels(homo[None], factor)[0]
+        point = torch.tensor([7.0, 4.0, 1.0], dtype=torch.float64)
+        moved = homo @ point
+        moved = moved / moved[2]
+        centre = lambda p: torch.stack([factor * (p[0] + 0.5) - 0.5, factor * (p[1] + 0.5) - 0.5])  # noqa: E731
+        out = frame @ torch.cat([centre(point), torch.ones(1, dtype=torch.float64)])
+        assert torch.allclose(out[:2] / out[2], centre(moved), atol=1e-9)
+        assert shrunk_to_frame_pixels(homo[None], 1) is not None and torch.equal(shrunk_to_frame_pixels(homo, 1), homo)
+
+    def test_motion_of_shrunk_frames_is_the_full_size_motion(self):
+        # a textured scene moved by a known sub-pixel shift: the estimate from frames read at a third of the
+        # size, mapped back, agrees with the estimate from the full-size frames
+        est = MotionEstimator.pretrained(full_frame=True)
+        gen = torch.Generator().manual_seed(1)
+        scene = torch.nn.functional.interpolate(torch.rand(1, 1, 40, 60, generator=gen), size=(380, 620),
+                                                mode="bicubic", align_corners=False)
+        frames = torch.stack([scene[0, :, 10:370, 10:610], scene[0, :, 12:372, 7:607]]).clamp(0, 1)  # (2, 1, 360, 600)
+        full = estimate_stream(iter([frames]), est, [1]).past_homo_cur[1, 0]
+        shrunk_frames = torch.nn.functional.avg_pool2d(frames, 3)  # = VideoReader(shrink=3)'s block means
+        shrunk = estimate_stream(iter([shrunk_frames]), est, [1], shrink=3).past_homo_cur[1, 0]
+        # cur pixel (x, y) shows scene (x + 7, y + 12), which prev shows at (x - 3, y + 2): prev_homo_cur
+        assert full[:2, 2].tolist() == pytest.approx([-3.0, 2.0], abs=0.3)
+        assert shrunk[:2, 2].tolist() == pytest.approx(full[:2, 2].tolist(), abs=0.3)

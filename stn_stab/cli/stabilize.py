@@ -36,7 +36,7 @@ from stn_stab.io.probe import ColorTags, VideoInfo
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
 from stn_stab.stabilizer import StabilizerModule, describe
-from stn_stab.streaming import estimate_stream, render_stream
+from stn_stab.streaming import estimate_stream, motion_shrink_factor, render_stream
 from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer, uses_full_frame
 
 MIN_SIZE = 32  # smaller frames carry too little detail for the 160x120 network
@@ -277,9 +277,11 @@ def planar_color(info: VideoInfo) -> Optional[ColorTags]:
     return info.color
 
 
-def _frames_of(reader: VideoReader, pts: Optional[List[int]] = None) -> Iterator[Tensor]:
-    # decode the next batch in a thread while this one is estimated / rendered / encoded
-    for batch in prefetch(reader, depth=2):
+def _frames_of(reader: VideoReader, pts: Optional[List[int]] = None, ahead: bool = True) -> Iterator[Tensor]:
+    # ahead: decode the next batch in a thread while this one is rendered and encoded. Not for the motion pass:
+    # there the decoding thread and torch's (spinning) threads slowed each other down, 2.4 s serial vs 2.8 s
+    # with the thread for 300 720p frames on 2 cores (while rendering, the thread saves 0.5-0.9 s).
+    for batch in (prefetch(reader, depth=2) if ahead else reader):
         if pts is not None:
             pts.extend(batch.pts)
         yield batch.frames
@@ -329,9 +331,13 @@ def stabilize_file(args: argparse.Namespace) -> dict:
     pts: List[int] = []
     with _progress(info.num_frames, "1/2 motion", show) as bar:
         # the motion pass needs only luma: let FFmpeg convert to grey (a third of the data of RGB)
-        # (the stored luma plane as it is: the network standardises each image, so the range does not matter)
-        reader = VideoReader(args.input, device=device, batch_size=args.batch_size, pixel_format="luma")
-        motion = estimate_stream(_frames_of(reader, pts), estimator, module.lags(), on_batch=bar.update)
+        # (the stored luma plane as it is: the network standardises each image, so the range does not matter),
+        # shrunk by an integer factor in C first (the estimator works at 120 px of height)
+        shrink = motion_shrink_factor(info.height, info.width)
+        reader = VideoReader(args.input, device=device, batch_size=args.batch_size, pixel_format="luma",
+                             shrink=shrink)
+        motion = estimate_stream(_frames_of(reader, pts, ahead=False), estimator, module.lags(),
+                                 on_batch=bar.update, shrink=shrink)
     num_frames = motion.past_homo_cur.shape[0]
     if num_frames < 2:
         raise StabilizeError(f"{args.input}: only {num_frames} decodable frame(s); need at least 2")

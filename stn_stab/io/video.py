@@ -14,6 +14,7 @@ from typing import Dict, Iterator, List, NamedTuple, Optional, Tuple, Union
 
 import av
 import av.error
+import cv2
 import numpy as np
 import torch
 
@@ -97,6 +98,11 @@ class VideoReader:
         pixel_format: one of :data:`PIXEL_FORMATS`. ``luma`` and ``yuv420p`` skip FFmpeg's colour conversion
             when the file stores 8-bit 4:2:0 (almost every H.264 file); other formats are converted
             (``yuv420p`` then needs an even size).
+        shrink: ``gray`` / ``luma`` only: average ``shrink x shrink`` pixel blocks while reading (``cv2.resize``
+            ``INTER_AREA``, exact block means at an integer factor), giving ``(H // shrink, W // shrink)`` frames;
+            the last ``H % shrink`` rows and ``W % shrink`` columns are left out. Block ``(i, j)`` is centred
+            on pixel ``(shrink * (j + 0.5) - 0.5, shrink * (i + 0.5) - 0.5)``. The motion pass reads 720p
+            frames this way at a ninth of the pixels, without copying the full-size planes.
 
     Attributes:
         info: the :class:`VideoInfo` of the file (probed on construction, so bad files fail early).
@@ -120,8 +126,12 @@ class VideoReader:
         max_frames: Optional[int] = None,
         dtype: torch.dtype = torch.float32,
         pixel_format: str = "rgb24",
+        shrink: int = 1,
     ) -> None:
         self.batch_size = _check_positive_int("batch_size", batch_size)
+        self.shrink = _check_positive_int("shrink", shrink)
+        if shrink > 1 and pixel_format not in ("gray", "luma"):
+            raise ValueError(f"shrink works on 'gray' or 'luma' frames, not {pixel_format!r}")
         if max_frames is not None:
             _check_positive_int("max_frames", max_frames)
         if not isinstance(dtype, torch.dtype) or not (dtype.is_floating_point or dtype == torch.uint8):
@@ -141,6 +151,11 @@ class VideoReader:
         if pixel_format == "yuv420p" and (self.info.width % 2 or self.info.height % 2):
             raise ValueError(f"{self.path}: {self.info.width}x{self.info.height} has an odd size, which 4:2:0 "
                              "cannot hold; read it as 'rgb24'")
+
+    @property
+    def output_size(self) -> Tuple[int, int]:
+        """``(width, height)`` of the yielded frames (the video's, divided by ``shrink``)."""
+        return self.info.width // self.shrink, self.info.height // self.shrink
 
     @property
     def num_frames(self) -> int:
@@ -193,9 +208,15 @@ class VideoReader:
                 and frame.width == width and frame.height == height:
             # the stored luma plane itself: no conversion (rows may be padded to the plane's line size)
             plane = frame.planes[0]
-            return np.frombuffer(plane, np.uint8).reshape(height, plane.line_size)[:, :width]
-        fmt = "gray" if self.pixel_format == "luma" else self.pixel_format
-        return frame.to_ndarray(format=fmt, width=width, height=height)
+            array = np.frombuffer(plane, np.uint8).reshape(height, plane.line_size)[:, :width]
+        else:
+            fmt = "gray" if self.pixel_format == "luma" else self.pixel_format
+            array = frame.to_ndarray(format=fmt, width=width, height=height)
+        if self.shrink > 1:
+            out_h, out_w = height // self.shrink, width // self.shrink
+            array = cv2.resize(array[:out_h * self.shrink, :out_w * self.shrink], (out_w, out_h),
+                               interpolation=cv2.INTER_AREA)
+        return array
 
     def _to_output(self, frames_u8: torch.Tensor) -> torch.Tensor:
         """``(N, H, W, C)`` uint8 -> ``(N, C, H, W)`` float in ``[0, 1]`` (or uint8) on the target device."""
@@ -212,11 +233,12 @@ class VideoReader:
             stream = select_video_stream(container, self.path)
             stream.thread_type = "AUTO"
             width, height = self.info.width, self.info.height
+            out_w, out_h = self.output_size
             limit = self.max_frames if self.max_frames is not None else math.inf
             # One reusable buffer: the float conversion in _to_output copies, so a yielded batch never
             # aliases it.
-            rows = height * 3 // 2 if self.pixel_format == "yuv420p" else height
-            buffer = torch.empty((self.batch_size, rows, width, self.channels), dtype=torch.uint8)
+            rows = height * 3 // 2 if self.pixel_format == "yuv420p" else out_h
+            buffer = torch.empty((self.batch_size, rows, out_w, self.channels), dtype=torch.uint8)
             pts: List[int] = []
             first_index = 0
             index = 0
@@ -224,7 +246,10 @@ class VideoReader:
             for frame in self._decoded_frames(container, stream):
                 # Frames are rescaled to the first frame's size should the resolution change mid-stream.
                 array = self._frame_array(frame, width, height)
-                buffer[len(pts)].copy_(torch.from_numpy(array).reshape(rows, width, self.channels))
+                # a 2-D plane (possibly a strided view) gets its channel axis as a view: one copy, into the buffer
+                source = torch.from_numpy(array)
+                source = source.unsqueeze(-1) if source.dim() == 2 else source.reshape(rows, out_w, self.channels)
+                buffer[len(pts)].copy_(source)
                 previous = self._frame_pts(frame, previous, index)
                 pts.append(previous)
                 index += 1

@@ -17,12 +17,11 @@ from stn_stab.geometry import normalized_from_pixel_matrix, pixel_from_normalize
 
 
 def _smooth(images: Tensor) -> Tensor:
-    # binomial 5-tap blur (sigma ~1 px): widens the basin of convergence and tames noise
-    k1 = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0], dtype=images.dtype, device=images.device) / 16.0
-    kx = k1.reshape(1, 1, 1, 5)
-    ky = k1.reshape(1, 1, 5, 1)
+    # binomial 5-tap blur (sigma ~1 px): widens the basin of convergence and tames noise. As sums of shifted
+    # slices: on single-channel images that is ~6x faster than conv2d on the CPU (oneDNN), same values.
     x = F.pad(images, [2, 2, 2, 2], mode="replicate")
-    return F.conv2d(F.conv2d(x, kx), ky)
+    x = (x[..., :-4] + x[..., 4:] + 4.0 * (x[..., 1:-3] + x[..., 3:-1]) + 6.0 * x[..., 2:-2]) / 16.0
+    return (x[..., :-4, :] + x[..., 4:, :] + 4.0 * (x[..., 1:-3, :] + x[..., 3:-1, :]) + 6.0 * x[..., 2:-2, :]) / 16.0
 
 
 def _gradients(images: Tensor) -> Tuple[Tensor, Tensor]:

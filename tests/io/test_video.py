@@ -594,3 +594,24 @@ class TestPlanarFormats:
             with pytest.raises(ValueError, match="yuv420p"):
                 writer.write_yuv420(torch.zeros(1, 72, 64, dtype=torch.uint8))
             writer.write(torch.zeros(1, 3, 48, 63))
+
+
+class TestShrinkingReader:
+    def test_block_means(self, square_mp4):
+        full = torch.cat([b.frames for b in VideoReader(square_mp4.path, batch_size=8, pixel_format="luma",
+                                                        dtype=torch.uint8)])
+        reader = VideoReader(square_mp4.path, batch_size=8, pixel_format="luma", dtype=torch.uint8, shrink=5)
+        small = torch.cat([b.frames for b in reader])
+        assert reader.output_size == (12, 9) and small.shape == (30, 1, 9, 12)  # 64x48 // 5, remainder dropped
+        expected = torch.nn.functional.avg_pool2d(full[:, :, :45, :60].float(), 5)
+        assert (small.float() - expected).abs().max() <= 0.5  # rounded to uint8
+
+    def test_float_frames(self, square_mp4):
+        frames = next(iter(VideoReader(square_mp4.path, batch_size=4, pixel_format="gray", shrink=2))).frames
+        assert frames.shape == (4, 1, 24, 32) and frames.dtype == torch.float32 and 0.0 <= frames.min()
+
+    def test_errors(self, square_mp4):
+        with pytest.raises(ValueError, match="shrink"):
+            VideoReader(square_mp4.path, shrink=2)  # rgb24
+        with pytest.raises(ValueError, match="shrink"):
+            VideoReader(square_mp4.path, pixel_format="luma", shrink=0)

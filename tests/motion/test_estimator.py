@@ -66,8 +66,9 @@ class TestFullFrameMode:
         with torch.no_grad():
             lagged, _ = est.lagged(frames, [1, 2])
             prev_homo_cur = est(frames)
-        assert torch.allclose(lagged[1:, 0], prev_homo_cur, atol=1e-5)
-        assert torch.allclose(torch.jit.script(est)(frames), prev_homo_cur, atol=1e-5)
+        # pixel units; float32 batches of other sizes round differently (~2e-5 px)
+        assert torch.allclose(lagged[1:, 0], prev_homo_cur, atol=1e-4)
+        assert torch.allclose(torch.jit.script(est)(frames), prev_homo_cur, atol=1e-4)
 
     def test_prepare_layout(self):
         est = _estimator(full_frame=True)
