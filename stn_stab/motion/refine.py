@@ -61,14 +61,14 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         ref = ref.repeat(starts, 1, 1, 1)
         stack = stack.repeat(starts, 1, 1, 1)
     dtype, device = ref.dtype, ref.device
-    ys, xs = torch.meshgrid(torch.arange(height, dtype=dtype, device=device),
-                            torch.arange(width, dtype=dtype, device=device), indexing="ij")
+    # only the pixels inside the margin take part (the border's weight was 0): the grid covers just those
+    inner_h, inner_w = height - 2 * margin, width - 2 * margin
+    ys, xs = torch.meshgrid(torch.arange(margin, height - margin, dtype=dtype, device=device),
+                            torch.arange(margin, width - margin, dtype=dtype, device=device), indexing="ij")
     u = xs.reshape(1, -1)
     v = ys.reshape(1, -1)
-    inner = torch.zeros(height, width, dtype=dtype, device=device)
-    inner[margin:height - margin, margin:width - margin] = 1.0
-    inner = inner.reshape(1, -1)
-    target = ref.reshape(ref.shape[0], -1)
+    points = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.ones_like(xs).reshape(-1)], dim=0)  # (3, N)
+    target = ref[:, :, margin:height - margin, margin:width - margin].reshape(ref.shape[0], -1)
     # G = cur_homo_ref maps ref pixels into cur; the warped cur is cur(G x)
     pix_from_norm = pixel_from_normalized_matrix(height, width, ref)
     norm_from_pix = normalized_from_pixel_matrix(height, width, ref)
@@ -78,24 +78,22 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
     cost = torch.zeros(ref.shape[0], dtype=dtype, device=device)
     steps = iterations + 1 if cost_clip > 0.0 else iterations
     for it in range(steps):
-        g = cur_homo_ref
-        w = g[:, 2, 0:1] * u + g[:, 2, 1:2] * v + g[:, 2, 2:3]
-        xp = (g[:, 0, 0:1] * u + g[:, 0, 1:2] * v + g[:, 0, 2:3]) / w
-        yp = (g[:, 1, 0:1] * u + g[:, 1, 1:2] * v + g[:, 1, 2:3]) / w
+        mapped = cur_homo_ref @ points                                              # (B, 3, N): G x
+        iw = 1.0 / mapped[:, 2]
+        xp = mapped[:, 0] * iw
+        yp = mapped[:, 1] * iw
         # sample cur and its gradients at G x directly (one grid_sample, no matrix inverse)
         grid = torch.stack([xp * (2.0 / (width - 1)) - 1.0, yp * (2.0 / (height - 1)) - 1.0], dim=-1)
-        warped = F.grid_sample(stack, grid.reshape(-1, height, width, 2), mode="bilinear", padding_mode="zeros",
-                               align_corners=True).reshape(stack.shape[0], 3, -1)
+        warped = F.grid_sample(stack, grid.reshape(-1, inner_h, inner_w, 2), mode="bilinear",
+                               padding_mode="zeros", align_corners=True).reshape(stack.shape[0], 3, -1)
         value, wgx, wgy = warped[:, 0], warped[:, 1], warped[:, 2]
         inside = ((xp >= 0) & (xp <= width - 1) & (yp >= 0) & (yp <= height - 1)).to(dtype)
         residual = value - target
         if it == iterations:
             # the last pass only scores the refined estimate
-            overlap = inside * inner
             clipped = residual.abs().clamp(max=cost_clip)
-            cost = (clipped * clipped * overlap).sum(dim=1) / overlap.sum(dim=1).clamp_min(1.0)
+            cost = (clipped * clipped * inside).sum(dim=1) / inside.sum(dim=1).clamp_min(1.0)
             break
-        iw = 1.0 / w
         uw = u * iw
         vw = v * iw
         # d(warped)/d(g) = gx * d(xp)/dg + gy * d(yp)/dg, one row per parameter; the last two share
@@ -105,7 +103,7 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
                              -radial * uw, -radial * vw], dim=1)                   # (B, 8, N)
         abs_r = residual.abs()
         robust = torch.where(abs_r <= huber, torch.ones_like(abs_r), huber / abs_r.clamp_min(1e-12))
-        weight = robust * inside * inner
+        weight = robust * inside
         jw_t = jac_t * weight[:, None, :]
         normal = jw_t @ jac_t.transpose(1, 2)                                      # (B, 8, 8)
         rhs = -(jw_t @ residual[..., None])                                       # (B, 8, 1)
