@@ -84,16 +84,19 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         yp = mapped[:, 1] * iw
         # sample cur and its gradients at G x directly (one grid_sample, no matrix inverse)
         grid = torch.stack([xp * (2.0 / (width - 1)) - 1.0, yp * (2.0 / (height - 1)) - 1.0], dim=-1)
-        warped = F.grid_sample(stack, grid.reshape(-1, inner_h, inner_w, 2), mode="bilinear",
-                               padding_mode="zeros", align_corners=True).reshape(stack.shape[0], 3, -1)
-        value, wgx, wgy = warped[:, 0], warped[:, 1], warped[:, 2]
+        scoring = it == iterations
+        sampled = stack[:, :1] if scoring else stack  # scoring needs the values only, not the gradients
+        warped = F.grid_sample(sampled, grid.reshape(-1, inner_h, inner_w, 2), mode="bilinear",
+                               padding_mode="zeros", align_corners=True).reshape(stack.shape[0], sampled.shape[1], -1)
+        value = warped[:, 0]
         inside = ((xp >= 0) & (xp <= width - 1) & (yp >= 0) & (yp <= height - 1)).to(dtype)
         residual = value - target
-        if it == iterations:
+        if scoring:
             # the last pass only scores the refined estimate
             clipped = residual.abs().clamp(max=cost_clip)
             cost = (clipped * clipped * inside).sum(dim=1) / inside.sum(dim=1).clamp_min(1.0)
             break
+        wgx, wgy = warped[:, 1], warped[:, 2]
         uw = u * iw
         vw = v * iw
         # d(warped)/d(g) = gx * d(xp)/dg + gy * d(yp)/dg, one row per parameter; the last two share
