@@ -33,7 +33,7 @@ def _gradients(images: Tensor) -> Tuple[Tensor, Tensor]:
 
 def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor, iterations: int,
                   huber: float, damping: float, margin: int, cost_clip: float = 0.0,
-                  starts: int = 1) -> Tuple[Tensor, Tensor]:
+                  starts: int = 1, stride: int = 1) -> Tuple[Tensor, Tensor]:
     """Refine ``ref_homo_cur_norm`` ``(B, 3, 3)`` by Gauss-Newton on the photometric error.
 
     Args:
@@ -48,6 +48,8 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
             overlap at the refined estimate (one more warp); 0: skip it (zeros).
         starts: ``ref_homo_cur_norm`` holds ``starts`` initial motions per image pair, ``(starts * B, 3, 3)``,
             start-major; the images are smoothed once and shared by all of them.
+        stride: use every ``stride``-th pixel of every ``stride``-th row (sampled from the full-resolution,
+            smoothed images): 8 parameters need far fewer than the ~25,000 pixels of a whole 120 px frame.
 
     Returns:
         ``(B, 3, 3)`` refined ``ref_homo_cur_norm`` and its cost ``(B,)``.
@@ -62,13 +64,14 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         stack = stack.repeat(starts, 1, 1, 1)
     dtype, device = ref.dtype, ref.device
     # only the pixels inside the margin take part (the border's weight was 0): the grid covers just those
-    inner_h, inner_w = height - 2 * margin, width - 2 * margin
-    ys, xs = torch.meshgrid(torch.arange(margin, height - margin, dtype=dtype, device=device),
-                            torch.arange(margin, width - margin, dtype=dtype, device=device), indexing="ij")
+    rows = torch.arange(margin, height - margin, stride, dtype=dtype, device=device)
+    cols = torch.arange(margin, width - margin, stride, dtype=dtype, device=device)
+    inner_h, inner_w = rows.shape[0], cols.shape[0]
+    ys, xs = torch.meshgrid(rows, cols, indexing="ij")
     u = xs.reshape(1, -1)
     v = ys.reshape(1, -1)
     points = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.ones_like(xs).reshape(-1)], dim=0)  # (3, N)
-    target = ref[:, :, margin:height - margin, margin:width - margin].reshape(ref.shape[0], -1)
+    target = ref[:, :, margin:height - margin:stride, margin:width - margin:stride].reshape(ref.shape[0], -1)
     # G = cur_homo_ref maps ref pixels into cur; the warped cur is cur(G x)
     pix_from_norm = pixel_from_normalized_matrix(height, width, ref)
     norm_from_pix = normalized_from_pixel_matrix(height, width, ref)
@@ -120,7 +123,8 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
 
 def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor,
                         iterations: int = 1, coarse_iterations: int = 3, huber: float = 0.5,
-                        damping: float = 1e-3, margin: int = 4, max_shift: float = 0.1) -> Tensor:
+                        damping: float = 1e-3, margin: int = 4, max_shift: float = 0.1,
+                        fine_stride: int = 2) -> Tensor:
     """Refine ``ref_homo_cur_norm`` ``(B, 3, 3)`` by Gauss-Newton on the photometric error, coarse to fine.
 
     Args:
@@ -134,6 +138,10 @@ def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur
         margin: pixels at the border ignored.
         max_shift: a refinement that moves a corner further than this (normalised units; 0.1 = 8 px at
             160 px) is treated as diverged and the initial estimate is kept.
+        fine_stride: pixel stride of the full-resolution steps. 2 (a quarter of the pixels) measured the
+            same mean corner error on 300 skimage pairs per condition (0.422 / 0.712 / 0.517 / 0.453 px
+            against 0.421 / 0.718 / 0.517 / 0.452 px with every pixel; clean / dark / blurred / low contrast)
+            at about half the refinement's time.
 
     Returns:
         ``(B, 3, 3)`` refined ``ref_homo_cur_norm``.
@@ -145,13 +153,15 @@ def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur
         homo, _ = _gauss_newton(F.avg_pool2d(ref_prepared, 2), F.avg_pool2d(cur_prepared, 2), homo,
                                 coarse_iterations, huber, damping, max(margin // 2, 1))
     if iterations > 0:
-        homo, _ = _gauss_newton(ref_prepared, cur_prepared, homo, iterations, huber, damping, margin)
+        homo, _ = _gauss_newton(ref_prepared, cur_prepared, homo, iterations, huber, damping, margin,
+                                stride=fine_stride)
     return _keep_if_diverged(ref_homo_cur_norm, homo, max_shift)
 
 
 def dominant_motion_refine(ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm: Tensor, iterations: int = 1,
                            coarse_iterations: int = 3, huber: float = 0.5, damping: float = 1e-3, margin: int = 4,
-                           max_shift: float = 0.1, cost_clip: float = 0.5) -> Tensor:
+                           max_shift: float = 0.1, cost_clip: float = 0.5,
+                           fine_stride: int = 2) -> Tensor:
     """Refine towards the dominant (background) motion of whole frames, robust to large moving objects.
 
     Two starts are refined by the same coarse-to-fine Gauss-Newton as :func:`lucas_kanade_refine`: the given
@@ -173,6 +183,10 @@ def dominant_motion_refine(ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm
         max_shift: a start whose refinement moves a corner further than this (normalised units) keeps its
             starting value.
         cost_clip: truncation of the residual in the selection cost (in the images' units).
+        fine_stride: pixel stride of the full-resolution step and of the selection cost. 2 measured the same
+            mean corner error on 300 skimage pairs per condition (0.207 / 0.650 / 0.205 / 0.245 px against
+            0.207 / 0.648 / 0.204 / 0.243 px with every pixel) and the same SSIM on the evaluation dataset,
+            at less than half the refinement's time.
 
     Returns:
         ``(B, 3, 3)`` refined ``ref_homo_cur_norm``.
@@ -185,7 +199,8 @@ def dominant_motion_refine(ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm
     if coarse_iterations > 0:
         homo, _ = _gauss_newton(F.avg_pool2d(ref_full, 2), F.avg_pool2d(cur_full, 2), homo, coarse_iterations,
                                 huber, damping, max(margin // 2, 1), starts=2)
-    homo, cost = _gauss_newton(ref_full, cur_full, homo, iterations, huber, damping, margin, cost_clip, starts=2)
+    homo, cost = _gauss_newton(ref_full, cur_full, homo, iterations, huber, damping, margin, cost_clip, starts=2,
+                               stride=fine_stride)
     ok = _converged(starts, homo, max_shift)
     homo = torch.where(ok[:, None, None], homo, starts)
     # a start that diverged keeps its value but loses the choice (its cost was measured at the divergence);

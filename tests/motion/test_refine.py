@@ -103,3 +103,24 @@ class TestDominantMotionRefine:
         start = _shift_norm(0.0, 0.0).double()
         assert torch.autograd.gradcheck(lambda c: dominant_motion_refine(ref, c, start, 1, 0, margin=1), (cur,),
                                         atol=1e-5)
+
+
+class TestFineStride:
+    """The full-resolution steps on every second pixel of every second row agree with every pixel."""
+
+    @pytest.mark.parametrize("refine", [lucas_kanade_refine, dominant_motion_refine])
+    def test_stride_two_matches_every_pixel(self, refine):
+        ref, cur = _scene(camera=1.3, obj=0.0)
+        start = _shift_norm(0.6, 0.4)
+        truth = _shift_norm(1.3, 0.0)
+        every = refine(ref, cur, start, fine_stride=1)
+        strided = refine(ref, cur, start, fine_stride=2)
+        assert (every - truth).abs().max() < 0.01 and (strided - truth).abs().max() < 0.01
+        assert (strided - every).abs().max() < 0.005
+
+    def test_stride_changes_the_estimate(self):
+        # the option is real: a coarse stride sees other pixels and gives other (worse) numbers
+        ref, cur = _scene(camera=1.3, obj=0.0)
+        start = _shift_norm(0.6, 0.4)
+        assert not torch.equal(lucas_kanade_refine(ref, cur, start, fine_stride=1),
+                               lucas_kanade_refine(ref, cur, start, fine_stride=7))
