@@ -63,15 +63,11 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         ref = ref.repeat(starts, 1, 1, 1)
         stack = stack.repeat(starts, 1, 1, 1)
     dtype, device = ref.dtype, ref.device
-    # only the pixels inside the margin take part (the border's weight was 0): the grid covers just those
-    rows = torch.arange(margin, height - margin, stride, dtype=dtype, device=device)
-    cols = torch.arange(margin, width - margin, stride, dtype=dtype, device=device)
-    inner_h, inner_w = rows.shape[0], cols.shape[0]
-    ys, xs = torch.meshgrid(rows, cols, indexing="ij")
-    u = xs.reshape(1, -1)
-    v = ys.reshape(1, -1)
-    points = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.ones_like(xs).reshape(-1)], dim=0)  # (3, N)
-    target = ref[:, :, margin:height - margin:stride, margin:width - margin:stride].reshape(ref.shape[0], -1)
+    # only the pixels inside the margin take part (the border's weight was 0): the grids cover just those. The
+    # steps may use every stride-th pixel; the scoring pass uses them all, because close costs decide the choice
+    # between starts (at stride 2 two frames of a 120-frame clip flipped to the worse start).
+    step_grid = _pixel_grid(height, width, margin, stride, ref)
+    score_grid = _pixel_grid(height, width, margin, 1, ref) if stride > 1 else step_grid
     # G = cur_homo_ref maps ref pixels into cur; the warped cur is cur(G x)
     pix_from_norm = pixel_from_normalized_matrix(height, width, ref)
     norm_from_pix = normalized_from_pixel_matrix(height, width, ref)
@@ -81,15 +77,20 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
     cost = torch.zeros(ref.shape[0], dtype=dtype, device=device)
     steps = iterations + 1 if cost_clip > 0.0 else iterations
     for it in range(steps):
+        scoring = it == iterations
+        points, grid_h, grid_w, start_yx = score_grid if scoring else step_grid
+        target = ref[:, 0, start_yx[0]:height - margin:start_yx[2], start_yx[1]:width - margin:start_yx[2]]
+        target = target.reshape(ref.shape[0], -1)
+        u = points[0:1]
+        v = points[1:2]
         mapped = cur_homo_ref @ points                                              # (B, 3, N): G x
         iw = 1.0 / mapped[:, 2]
         xp = mapped[:, 0] * iw
         yp = mapped[:, 1] * iw
         # sample cur and its gradients at G x directly (one grid_sample, no matrix inverse)
         grid = torch.stack([xp * (2.0 / (width - 1)) - 1.0, yp * (2.0 / (height - 1)) - 1.0], dim=-1)
-        scoring = it == iterations
         sampled = stack[:, :1] if scoring else stack  # scoring needs the values only, not the gradients
-        warped = F.grid_sample(sampled, grid.reshape(-1, inner_h, inner_w, 2), mode="bilinear",
+        warped = F.grid_sample(sampled, grid.reshape(-1, grid_h, grid_w, 2), mode="bilinear",
                                padding_mode="zeros", align_corners=True).reshape(stack.shape[0], sampled.shape[1], -1)
         value = warped[:, 0]
         inside = ((xp >= 0) & (xp <= width - 1) & (yp >= 0) & (yp <= height - 1)).to(dtype)
@@ -119,6 +120,17 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         delta = torch.cat([step, torch.zeros_like(step[:, :1])], dim=1).reshape(-1, 3, 3)
         cur_homo_ref = cur_homo_ref + delta
     return norm_from_pix @ torch.linalg.inv(cur_homo_ref) @ pix_from_norm, cost
+
+
+def _pixel_grid(height: int, width: int, margin: int, stride: int,
+                like: Tensor) -> Tuple[Tensor, int, int, Tuple[int, int, int]]:
+    """Homogeneous pixel coordinates ``(3, N)`` of every ``stride``-th pixel inside ``margin``, the grid's
+    ``(rows, columns)``, and ``(first row, first column, stride)`` for slicing the images the same way."""
+    rows = torch.arange(margin, height - margin, stride, dtype=like.dtype, device=like.device)
+    cols = torch.arange(margin, width - margin, stride, dtype=like.dtype, device=like.device)
+    ys, xs = torch.meshgrid(rows, cols, indexing="ij")
+    points = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.ones_like(xs).reshape(-1)], dim=0)
+    return points, rows.shape[0], cols.shape[0], (margin, margin, stride)
 
 
 def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor,
@@ -183,10 +195,10 @@ def dominant_motion_refine(ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm
         max_shift: a start whose refinement moves a corner further than this (normalised units) keeps its
             starting value.
         cost_clip: truncation of the residual in the selection cost (in the images' units).
-        fine_stride: pixel stride of the full-resolution step and of the selection cost. 2 measured the same
-            mean corner error on 300 skimage pairs per condition (0.207 / 0.650 / 0.205 / 0.245 px against
-            0.207 / 0.648 / 0.204 / 0.243 px with every pixel) and the same SSIM on the evaluation dataset,
-            at less than half the refinement's time.
+        fine_stride: pixel stride of the full-resolution step; the selection cost always uses every pixel (with
+            the cost strided too, close costs flipped the choice on 2 frames of bikes). 2 measured the same mean
+            corner error on 300 skimage pairs per condition (0.207 / 0.650 / 0.205 / 0.244 px against 0.207 /
+            0.648 / 0.204 / 0.243 px with every pixel; clean / dark / blurred / low contrast).
 
     Returns:
         ``(B, 3, 3)`` refined ``ref_homo_cur_norm``.
