@@ -296,7 +296,9 @@ def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict
           f"{width}x{height}, 30 fps; wall time from process start to the closed output file (our CLI: Python "
           f"start-up, model load, both passes; vid.stab: detect + transform), {args.threads} threads "
           "everywhere, libx264 veryfast crf 18 for every output. x vid.stab: fps relative to vid.stab "
-          "(> 1 = faster).", ""]
+          f"(> 1 = faster). Each system ran {args.repeats} times, in interleaved rounds (the machine's speed "
+          "drifts); the wall time is the median, the range the fastest and slowest run, the peak RSS the largest.",
+          ""]
     floor = run_measured([sys.executable, "-c", "import stn_stab.systems"], thread_env(args.threads))
     md += [f"Python start-up floor (`python -c 'import stn_stab.systems'`): {floor.wall_s:.2f} s, "
            f"{floor.peak_rss_mb:.0f} MB peak RSS (torch {torch.__version__}); our CLI and the OpenCV recipe "
@@ -310,28 +312,38 @@ def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict
         frames = probe_video(clip).num_frames
         rows: Dict[str, Dict] = {}
         longer = seconds > min(args.durations)
-        for system in systems:
-            if system in ("oracle", "input") or (longer and system in METHODS and system not in long_methods):
-                continue
-            out = os.path.join(args.workdir, f"speed_out_{system}.mp4")
-            stats = run_system(system, clip, out, args.workdir, args.threads)
-            row = {"wall_s": stats.wall_s, "fps": frames / stats.wall_s, "peak_rss_mb": stats.peak_rss_mb,
-                   "returncode": stats.returncode}
-            if stats.returncode != 0 or not os.path.isfile(out):
-                row["error"] = stats.stderr.strip()[-500:]
-                row["fps"] = float("nan")
-            else:
-                row["frames_out"] = probe_video(out).num_frames
-                os.remove(out)
-            rows[system] = row
-            print(f"  {seconds:g} s: {system}: {stats.wall_s:.1f} s, {row['fps']:.1f} fps, "
-                  f"{stats.peak_rss_mb:.0f} MB" + (f" FAILED: {row['error']}" if "error" in row else ""),
-                  flush=True)
+        timed = [s for s in systems if s not in ("oracle", "input")
+                 and not (longer and s in METHODS and s not in long_methods)]
+        walls: Dict[str, List[float]] = {s: [] for s in timed}
+        # round robin: every system sees the same (shared, noisy) machine in each round
+        for repeat in range(args.repeats):
+            for system in timed:
+                out = os.path.join(args.workdir, f"speed_out_{system}.mp4")
+                stats = run_system(system, clip, out, args.workdir, args.threads)
+                row = rows.setdefault(system, {"peak_rss_mb": 0.0, "returncode": 0})
+                row["peak_rss_mb"] = max(row["peak_rss_mb"], stats.peak_rss_mb)
+                row["returncode"] = row["returncode"] or stats.returncode
+                if stats.returncode != 0 or not os.path.isfile(out):
+                    row["error"] = stats.stderr.strip()[-500:]
+                else:
+                    row["frames_out"] = probe_video(out).num_frames
+                    os.remove(out)
+                    walls[system].append(stats.wall_s)
+                print(f"  {seconds:g} s, round {repeat + 1}/{args.repeats}: {system}: {stats.wall_s:.1f} s, "
+                      f"{stats.peak_rss_mb:.0f} MB" + (f" FAILED: {row['error']}" if "error" in row else ""),
+                      flush=True)
+        for system, row in rows.items():
+            times = sorted(walls[system])
+            row["wall_s_runs"] = times
+            row["wall_s"] = float(np.median(times)) if times else float("nan")
+            row["fps"] = frames / row["wall_s"] if times else float("nan")
         base = rows.get("vid.stab", {}).get("fps", float("nan"))
-        table = [[_label(s), frames, r["wall_s"], r["fps"], r["fps"] / base, r["peak_rss_mb"]]
+        table = [[_label(s), frames, r["wall_s"], f"{min(r['wall_s_runs'], default=float('nan')):.2f}-"
+                  f"{max(r['wall_s_runs'], default=float('nan')):.2f}", r["fps"], r["fps"] / base, r["peak_rss_mb"]]
                  for s, r in rows.items()]
         md += [f"### {seconds:g} s ({frames} frames)", "",
-               markdown_table(["system", "frames", "wall (s)", "fps", "x vid.stab", "peak RSS (MB)"], table, 2),
+               markdown_table(["system", "frames", f"wall (s), median of {args.repeats}", "range (s)", "fps",
+                               "x vid.stab", "peak RSS (MB)"], table, 2),
                ""]
         data[f"{seconds:g}s"] = {"frames": frames, "clip": clip, "systems": rows}
     if len(args.durations) > 1:
@@ -470,6 +482,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     parser.add_argument("--long-methods", nargs="+", default=None, choices=list(METHODS), metavar="METHOD",
                         help="our systems on the durations longer than the shortest (default: --methods)")
     parser.add_argument("--speed-size", default="1280x720", help="speed clip size WxH (1280x720)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="speed: rounds over all systems; the median wall time is reported (3)")
     parser.add_argument("--quality-frames", type=int, default=None, help="cap the frames of each quality clip")
     parser.add_argument("--skip-speed", action="store_true")
     parser.add_argument("--skip-quality", action="store_true")

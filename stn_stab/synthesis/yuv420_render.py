@@ -80,23 +80,27 @@ def chroma_homography(dst_homo_src: Tensor, siting_x: float = CHROMA_SITING_X) -
     return torch.linalg.inv(luma_from_chroma) @ dst_homo_src @ luma_from_chroma
 
 
-def _warp_plane(plane: np.ndarray, matrix: np.ndarray, size: Tuple[int, int], fill: int) -> np.ndarray:
-    return cv2.warpPerspective(plane, matrix, (size[1], size[0]), flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
+def _warp_plane(plane: np.ndarray, matrix: np.ndarray, out: np.ndarray, fill: int) -> None:
+    # into `out` (a view of the packed output frame): no copy afterwards
+    cv2.warpPerspective(plane, matrix, (out.shape[1], out.shape[0]), dst=out, flags=cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
 
 
-def _shift_plane(plane: np.ndarray, dx: int, dy: int, top: int, left: int, size: Tuple[int, int],
-                 fill: int) -> np.ndarray:
+def _shift_plane(plane: np.ndarray, dx: int, dy: int, top: int, left: int, out: np.ndarray, fill: int) -> None:
     # out[y, x] = plane[y + top - dy, x + left - dx] where inside, else fill (integer_translate, then the crop)
-    out_h, out_w = size
+    out_h, out_w = out.shape
     height, width = plane.shape
-    out = np.full((out_h, out_w), fill, dtype=np.uint8)
     src_y, src_x = top - dy, left - dx
     y0, y1 = max(0, -src_y), min(out_h, height - src_y)
     x0, x1 = max(0, -src_x), min(out_w, width - src_x)
-    if y1 > y0 and x1 > x0:
-        out[y0:y1, x0:x1] = plane[y0 + src_y:y1 + src_y, x0 + src_x:x1 + src_x]
-    return out
+    if y1 <= y0 or x1 <= x0:
+        out.fill(fill)
+        return
+    out[y0:y1, x0:x1] = plane[y0 + src_y:y1 + src_y, x0 + src_x:x1 + src_x]
+    out[:y0].fill(fill)
+    out[y1:].fill(fill)
+    out[y0:y1, :x0].fill(fill)
+    out[y0:y1, x1:].fill(fill)
 
 
 def render_i420(packed: Tensor, stable_homo_cur: Tensor, synthesis: str, crop_ratio: float,
@@ -148,14 +152,13 @@ def render_i420(packed: Tensor, stable_homo_cur: Tensor, synthesis: str, crop_ra
         luma = (crop @ homo).numpy()
         chroma = chroma_homography(crop @ homo).numpy()
     y_np, u_np, v_np = y.numpy(), u.numpy(), v.numpy()
-    out = np.empty((num, out_h * 3 // 2, out_w), dtype=np.uint8)
-    chroma_size = (out_h // 2, out_w // 2)
+    out = torch.empty((num, out_h * 3 // 2, out_w), dtype=torch.uint8)
+    out_y, out_u, out_v = (plane.numpy() for plane in split_i420(out))  # views: each plane is written in place
     for i in range(num):
         if synthesis == "translate":
-            out_y = _shift_plane(y_np[i], shifts[i][0], shifts[i][1], top, left, (out_h, out_w), black_level)
+            _shift_plane(y_np[i], shifts[i][0], shifts[i][1], top, left, out_y[i], black_level)
         else:
-            out_y = _warp_plane(y_np[i], luma[i], (out_h, out_w), black_level)
-        out_u = _warp_plane(u_np[i], chroma[i], chroma_size, NEUTRAL_CHROMA)
-        out_v = _warp_plane(v_np[i], chroma[i], chroma_size, NEUTRAL_CHROMA)
-        out[i] = pack_i420(out_y, out_u, out_v)
-    return torch.from_numpy(out)
+            _warp_plane(y_np[i], luma[i], out_y[i], black_level)
+        _warp_plane(u_np[i], chroma[i], out_u[i], NEUTRAL_CHROMA)
+        _warp_plane(v_np[i], chroma[i], out_v[i], NEUTRAL_CHROMA)
+    return out
