@@ -9,10 +9,14 @@ from typing import Callable, Iterable, Iterator, List, Optional, Tuple
 import torch
 from torch import Tensor
 
+from stn_stab.io.memory import release_free_memory
 from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies
 from stn_stab.stabilizer import StabilizerModule, crop_offset
 from stn_stab.synthesis.opencv_warp import warp_perspective_uint8
 from stn_stab.synthesis.yuv420_render import render_i420
+
+
+_RELEASE_EVERY = 64  # frames between returns of freed heap memory to the OS
 
 
 class StreamedMotion:
@@ -105,6 +109,8 @@ def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags:
         rows.append(batch_homo)
         valid_rows.append(batch_valid)
         history = window[-max_lag:]
+        if (seen + num) // _RELEASE_EVERY > seen // _RELEASE_EVERY:
+            release_free_memory()  # else the heap grows with the video's length (stn_stab.io.memory)
         seen += num
         if on_batch is not None:
             on_batch(num)

@@ -116,3 +116,15 @@ class TestShrink:
         # cur pixel (x, y) shows scene (x + 7, y + 12), which prev shows at (x - 3, y + 2): prev_homo_cur
         assert full[:2, 2].tolist() == pytest.approx([-3.0, 2.0], abs=0.3)
         assert shrunk[:2, 2].tolist() == pytest.approx(full[:2, 2].tolist(), abs=0.3)
+
+
+class TestMemoryRelease:
+    def test_freed_heap_returned_every_64_frames(self, monkeypatch):
+        from stn_stab import streaming
+
+        calls = []
+        monkeypatch.setattr(streaming, "release_free_memory", lambda: calls.append(1) or True)
+        frames = video(9)
+        est = tiny_estimator()
+        estimate_stream(batches(torch.cat([frames] * 15), [9] * 15), est, [1])  # 135 frames
+        assert len(calls) == 2  # after frames 64 and 128
