@@ -15,7 +15,6 @@ from stn_stab.stabilizer import StabilizerModule, crop_offset
 from stn_stab.synthesis.opencv_warp import warp_perspective_uint8
 from stn_stab.synthesis.yuv420_render import render_i420
 
-
 _RELEASE_EVERY = 64  # frames between returns of freed heap memory to the OS
 
 
