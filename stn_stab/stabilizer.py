@@ -5,6 +5,7 @@ from typing import List, Optional, Tuple
 import torch
 from torch import Tensor, nn
 
+from stn_stab.geometry import axis_affine
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.synthesis.crop import crop_size
 from stn_stab.synthesis.homography_warp import homography_warp
@@ -85,9 +86,7 @@ class StabilizerModule(nn.Module):
             moved = integer_translate(frames, shift)
             return moved[..., top:top + out_h, left:left + out_w]
         # warp straight into the cropped window: the same pixels as warp-then-crop, 19 % less work
-        crop_homo = torch.eye(3, dtype=stable_homo_cur.dtype, device=stable_homo_cur.device)
-        crop_homo[0, 2] = -float(left)
-        crop_homo[1, 2] = -float(top)
+        crop_homo = axis_affine(1.0, -float(left), 1.0, -float(top), stable_homo_cur)
         return homography_warp(frames, crop_homo @ stable_homo_cur, (out_h, out_w), "bilinear", "zeros")
 
     def stabilize(self, video: Tensor) -> Tensor:

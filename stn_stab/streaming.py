@@ -9,6 +9,7 @@ from typing import Callable, Iterable, Iterator, List, Optional, Tuple
 import torch
 from torch import Tensor
 
+from stn_stab.geometry import axis_affine
 from stn_stab.io.memory import release_free_memory
 from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies
 from stn_stab.stabilizer import StabilizerModule, crop_offset
@@ -47,8 +48,7 @@ def shrunk_to_frame_pixels(homo: Tensor, factor: int) -> Tensor:
     if factor == 1:
         return homo
     offset = (factor - 1) / 2.0
-    frame_from_shrunk = torch.tensor([[factor, 0.0, offset], [0.0, factor, offset], [0.0, 0.0, 1.0]],
-                                     dtype=homo.dtype, device=homo.device)
+    frame_from_shrunk = axis_affine(float(factor), offset, float(factor), offset, homo)
     return frame_from_shrunk @ homo @ torch.linalg.inv(frame_from_shrunk)
 
 
@@ -121,10 +121,9 @@ def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags:
 def _render_warp_uint8(frames: Tensor, stable_homo_cur: Tensor, crop_ratio: float) -> Tensor:
     # StabilizerModule.render's warp into the cropped window, on uint8 frames with OpenCV
     top, left, out_h, out_w = crop_offset(frames.shape[-2], frames.shape[-1], crop_ratio)
-    crop_homo = torch.eye(3, dtype=torch.float64)
-    crop_homo[0, 2] = -float(left)
-    crop_homo[1, 2] = -float(top)
-    return warp_perspective_uint8(frames, crop_homo @ stable_homo_cur.double().cpu(), (out_h, out_w))
+    homo = stable_homo_cur.double().cpu()
+    return warp_perspective_uint8(frames, axis_affine(1.0, -float(left), 1.0, -float(top), homo) @ homo,
+                                  (out_h, out_w))
 
 
 @torch.no_grad()

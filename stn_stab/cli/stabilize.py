@@ -330,9 +330,8 @@ def stabilize_file(args: argparse.Namespace) -> dict:
     # pass 1: motion
     pts: List[int] = []
     with _progress(info.num_frames, "1/2 motion", show) as bar:
-        # the motion pass needs only luma: let FFmpeg convert to grey (a third of the data of RGB)
-        # (the stored luma plane as it is: the network standardises each image, so the range does not matter),
-        # shrunk by an integer factor in C first (the estimator works at 120 px of height)
+        # the motion pass needs only luma: the stored plane as it is (the network standardises each image, so
+        # the range does not matter), shrunk by an integer factor in C (the estimator works at 120 px of height)
         shrink = motion_shrink_factor(info.height, info.width)
         reader = VideoReader(args.input, device=device, batch_size=args.batch_size, pixel_format="luma",
                              shrink=shrink)

@@ -20,7 +20,7 @@ from kornia.geometry.transform import warp_perspective
 from torch import Tensor, nn
 
 from stn_stab.data.jitter import random_shake_path, shake_to_homography
-from stn_stab.geometry import check_homography
+from stn_stab.geometry import axis_affine, check_homography
 
 __all__ = ["SyntheticPair", "crop_window", "make_unsteady_video", "shake_frames", "undo_shake",
            "UnsteadyVideo", "UndoShake"]
@@ -76,12 +76,8 @@ def _check_frames(frames: Tensor, name: str) -> None:
 
 def _to_cropped(dst_homo_src: Tensor, top: int, left: int) -> Tensor:
     # the motion in the coordinates of a crop with origin (left, top): C H C^-1, C = translate(-left, -top)
-    crop_homo_full = torch.eye(3, dtype=dst_homo_src.dtype, device=dst_homo_src.device)
-    crop_homo_full[0, 2] = -float(left)
-    crop_homo_full[1, 2] = -float(top)
-    full_homo_crop = torch.eye(3, dtype=dst_homo_src.dtype, device=dst_homo_src.device)
-    full_homo_crop[0, 2] = float(left)
-    full_homo_crop[1, 2] = float(top)
+    crop_homo_full = axis_affine(1.0, -float(left), 1.0, -float(top), dst_homo_src)
+    full_homo_crop = axis_affine(1.0, float(left), 1.0, float(top), dst_homo_src)
     return crop_homo_full @ dst_homo_src @ full_homo_crop
 
 

@@ -66,8 +66,8 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
     # only the pixels inside the margin take part (the border's weight was 0): the grids cover just those. The
     # steps may use every stride-th pixel; the scoring pass uses them all, because close costs decide the choice
     # between starts (at stride 2 two frames of a 120-frame clip flipped to the worse start).
-    step_grid = _pixel_grid(height, width, margin, stride, ref)
-    score_grid = _pixel_grid(height, width, margin, 1, ref) if stride > 1 else step_grid
+    step_grid = _pixel_grid(ref, margin, stride)
+    score_grid = _pixel_grid(ref, margin, 1) if stride > 1 else step_grid
     # G = cur_homo_ref maps ref pixels into cur; the warped cur is cur(G x)
     pix_from_norm = pixel_from_normalized_matrix(height, width, ref)
     norm_from_pix = normalized_from_pixel_matrix(height, width, ref)
@@ -78,9 +78,7 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
     steps = iterations + 1 if cost_clip > 0.0 else iterations
     for it in range(steps):
         scoring = it == iterations
-        points, grid_h, grid_w, start_yx = score_grid if scoring else step_grid
-        target = ref[:, 0, start_yx[0]:height - margin:start_yx[2], start_yx[1]:width - margin:start_yx[2]]
-        target = target.reshape(ref.shape[0], -1)
+        points, target, grid_h, grid_w = score_grid if scoring else step_grid
         u = points[0:1]
         v = points[1:2]
         mapped = cur_homo_ref @ points                                              # (B, 3, N): G x
@@ -122,15 +120,16 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
     return norm_from_pix @ torch.linalg.inv(cur_homo_ref) @ pix_from_norm, cost
 
 
-def _pixel_grid(height: int, width: int, margin: int, stride: int,
-                like: Tensor) -> Tuple[Tensor, int, int, Tuple[int, int, int]]:
-    """Homogeneous pixel coordinates ``(3, N)`` of every ``stride``-th pixel inside ``margin``, the grid's
-    ``(rows, columns)``, and ``(first row, first column, stride)`` for slicing the images the same way."""
-    rows = torch.arange(margin, height - margin, stride, dtype=like.dtype, device=like.device)
-    cols = torch.arange(margin, width - margin, stride, dtype=like.dtype, device=like.device)
+def _pixel_grid(ref: Tensor, margin: int, stride: int) -> Tuple[Tensor, Tensor, int, int]:
+    """Every ``stride``-th pixel of ``ref`` ``(B, 1, H, W)`` inside ``margin``: homogeneous pixel coordinates
+    ``(3, N)``, ``ref``'s values there ``(B, N)``, and the grid's rows and columns."""
+    height, width = ref.shape[-2], ref.shape[-1]
+    rows = torch.arange(margin, height - margin, stride, dtype=ref.dtype, device=ref.device)
+    cols = torch.arange(margin, width - margin, stride, dtype=ref.dtype, device=ref.device)
     ys, xs = torch.meshgrid(rows, cols, indexing="ij")
     points = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.ones_like(xs).reshape(-1)], dim=0)
-    return points, rows.shape[0], cols.shape[0], (margin, margin, stride)
+    target = ref[:, 0, margin:height - margin:stride, margin:width - margin:stride].reshape(ref.shape[0], -1)
+    return points, target, rows.shape[0], cols.shape[0]
 
 
 def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor,

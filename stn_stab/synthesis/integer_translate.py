@@ -51,9 +51,7 @@ def integer_translate(frames: Tensor, shift: Tensor) -> Tensor:
         raise ValueError(f"batch sizes differ: frames has {frames.shape[0]}, shift has {shift.shape[0]}")
     if shift.is_floating_point():
         check_finite(shift, "shift contains NaN or inf")
-        # beyond the frame size the output is all zeros anyway; clamping keeps huge floats within int64
-        bound = max(frames.shape[-2], frames.shape[-1])
-        shift = torch.clamp(torch.round(shift), -bound, bound)
+        shift = whole_pixel_shift(shift, frames.shape[-2], frames.shape[-1])
     if not torch.jit.is_scripting():
         if torch.compiler.is_exporting():
             # torch.export cannot slice by values read from a tensor: gather instead (same result)
@@ -70,6 +68,16 @@ def integer_translate(frames: Tensor, shift: Tensor) -> Tensor:
         if x1 > x0 and y1 > y0:
             out[b, :, y0:y1, x0:x1] = frames[b, :, y0 - dy : y1 - dy, x0 - dx : x1 - dx]
     return out
+
+
+def whole_pixel_shift(shift: Tensor, height: int, width: int) -> Tensor:
+    """Float shifts ``(B, 2)`` rounded as :func:`integer_translate` rounds them (``torch.round``, ties to even).
+
+    Beyond the frame size the output is all zeros anyway; clamping to ``max(height, width)`` keeps huge floats
+    within int64.
+    """
+    bound = max(height, width)
+    return torch.clamp(torch.round(shift), -bound, bound)
 
 
 def _translate_by_gather(frames: Tensor, shift: Tensor) -> Tensor:

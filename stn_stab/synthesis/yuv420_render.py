@@ -25,7 +25,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from stn_stab.geometry import axis_affine
 from stn_stab.stabilizer import crop_offset
+from stn_stab.synthesis.integer_translate import whole_pixel_shift
 
 #: x offset of chroma sample ``(0, 0)`` in luma pixels: 0 is H.264 / MPEG-2's default ("left") siting; the
 #: vertical offset is 0.5 (between the two luma rows) for both common sitings.
@@ -51,18 +53,6 @@ def split_i420(packed: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
     return y, u, v
 
 
-def pack_i420(y: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """One packed I420 frame ``(H * 3 // 2, W)`` from planes ``(H, W)``, ``(H/2, W/2)``, ``(H/2, W/2)``."""
-    height, width = y.shape
-    out = np.empty((height * 3 // 2, width), dtype=np.uint8)
-    out[:height] = y
-    chroma = out[height:].reshape(-1)
-    size = u.size
-    chroma[:size] = u.reshape(-1)
-    chroma[size:] = v.reshape(-1)
-    return out
-
-
 def chroma_homography(dst_homo_src: Tensor, siting_x: float = CHROMA_SITING_X) -> Tensor:
     """The same motion on the 4:2:0 chroma grids: ``A^-1 @ dst_homo_src @ A``, ``A`` chroma -> luma pixels.
 
@@ -75,8 +65,7 @@ def chroma_homography(dst_homo_src: Tensor, siting_x: float = CHROMA_SITING_X) -
     Returns:
         ``(N, 3, 3)`` homographies mapping input chroma samples to output chroma samples.
     """
-    luma_from_chroma = torch.tensor([[2.0, 0.0, siting_x], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]],
-                                    dtype=dst_homo_src.dtype, device=dst_homo_src.device)
+    luma_from_chroma = axis_affine(2.0, siting_x, 2.0, 0.5, dst_homo_src)
     return torch.linalg.inv(luma_from_chroma) @ dst_homo_src @ luma_from_chroma
 
 
@@ -135,14 +124,12 @@ def render_i420(packed: Tensor, stable_homo_cur: Tensor, synthesis: str, crop_ra
     if out_h % 2 or out_w % 2:
         raise ValueError(f"the cropped size {out_w}x{out_h} must be even for 4:2:0")
     homo = stable_homo_cur.detach().to(device="cpu", dtype=torch.float64)
-    crop = torch.eye(3, dtype=torch.float64)
-    crop[0, 2], crop[1, 2] = -float(left), -float(top)
+    crop = axis_affine(1.0, -float(left), 1.0, -float(top), homo)
     if synthesis == "translate":
-        # the shift as StabilizerModule.render computes it for uint8 frames (float32), rounded as
-        # integer_translate rounds it, so that both pick the same whole pixels
+        # the shift as StabilizerModule.render computes it for uint8 frames (float32) and integer_translate
+        # rounds it, so that both pick the same whole pixels
         homo32 = stable_homo_cur.detach().to(device="cpu", dtype=torch.float32)
-        bound = max(height, width)
-        shift = torch.clamp(torch.round(homo32[:, :2, 2] / homo32[:, 2:3, 2]), -bound, bound).double()
+        shift = whole_pixel_shift(homo32[:, :2, 2] / homo32[:, 2:3, 2], height, width).double()
         # the chroma moves by exactly the luma's whole-pixel shift (half of it on its grid)
         whole = torch.eye(3, dtype=torch.float64).repeat(num, 1, 1)
         whole[:, :2, 2] = shift

@@ -5,7 +5,7 @@ import torch
 from stn_stab.stabilizer import crop_offset
 from stn_stab.synthesis.integer_translate import integer_translate
 from stn_stab.synthesis.opencv_warp import warp_perspective_uint8
-from stn_stab.synthesis.yuv420_render import chroma_homography, pack_i420, render_i420, split_i420
+from stn_stab.synthesis.yuv420_render import chroma_homography, render_i420, split_i420
 
 
 def planes(num: int = 3, height: int = 48, width: int = 64, seed: int = 0):
@@ -17,7 +17,12 @@ def planes(num: int = 3, height: int = 48, width: int = 64, seed: int = 0):
 
 
 def packed(y, u, v) -> torch.Tensor:
-    return torch.from_numpy(np.stack([pack_i420(y[i].numpy(), u[i].numpy(), v[i].numpy()) for i in range(len(y))]))
+    # written through split_i420's views; test_matches_pyav_layout checks the layout against PyAV
+    num, height, width = y.shape
+    out = torch.empty(num, height * 3 // 2, width, dtype=torch.uint8)
+    for plane, values in zip(split_i420(out), (y, u, v), strict=True):
+        plane.copy_(values)
+    return out
 
 
 def translations(shifts) -> torch.Tensor:
