@@ -11,6 +11,7 @@ unexpected internal error (one line too; ``--debug`` shows the traceback), 130 i
 """
 
 import argparse
+import contextlib
 import csv
 import json
 import math
@@ -277,14 +278,24 @@ def planar_color(info: VideoInfo) -> Optional[ColorTags]:
     return info.color
 
 
-def _frames_of(reader: VideoReader, pts: Optional[List[int]] = None, ahead: bool = True) -> Iterator[Tensor]:
-    # ahead: decode the next batch in a thread while this one is rendered and encoded. Not for the motion pass:
-    # there the decoding thread and torch's (spinning) threads slowed each other down, 2.4 s serial vs 2.8 s
-    # with the thread for 300 720p frames on 2 cores (while rendering, the thread saves 0.5-0.9 s).
-    for batch in (prefetch(reader, depth=2) if ahead else reader):
+def _frames_of(reader: VideoReader, pts: Optional[List[int]] = None) -> Iterator[Tensor]:
+    # the next batches are decoded in a thread while this one is estimated, or rendered and encoded
+    for batch in prefetch(reader, depth=2):
         if pts is not None:
             pts.extend(batch.pts)
         yield batch.frames
+
+
+@contextlib.contextmanager
+def _torch_threads(num: Optional[int]) -> Iterator[None]:
+    """Run the block with ``num`` torch intra-op threads (``None``: unchanged), then restore the count."""
+    before = torch.get_num_threads()
+    if num is not None:
+        torch.set_num_threads(num)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _progress(total: int, desc: str, show: bool) -> tqdm:
@@ -333,10 +344,14 @@ def stabilize_file(args: argparse.Namespace) -> dict:
         # the motion pass needs only luma: the stored plane as it is (the network standardises each image, so
         # the range does not matter), shrunk by an integer factor in C (the estimator works at 120 px of height)
         shrink = motion_shrink_factor(info.height, info.width)
+        # one core decodes (FFmpeg single-threaded, in the prefetch thread), the others estimate: on 2 cores
+        # 1.2 s for 300 720p frames (translation estimator), against 1.7 s decoding and estimating in turn with
+        # both using every core, where FFmpeg's and torch's threads only competed
         reader = VideoReader(args.input, device=device, batch_size=args.batch_size, pixel_format="luma",
-                             shrink=shrink)
-        motion = estimate_stream(_frames_of(reader, pts, ahead=False), estimator, module.lags(),
-                                 on_batch=bar.update, shrink=shrink)
+                             shrink=shrink, decode_threads=1)
+        with _torch_threads(max(1, torch.get_num_threads() - 1) if device.type == "cpu" else None):
+            motion = estimate_stream(_frames_of(reader, pts), estimator, module.lags(), on_batch=bar.update,
+                                     shrink=shrink)
     num_frames = motion.past_homo_cur.shape[0]
     if num_frames < 2:
         raise StabilizeError(f"{args.input}: only {num_frames} decodable frame(s); need at least 2")

@@ -78,7 +78,8 @@ class VideoReader:
 
     By default every pixel format is converted with ``frame.to_ndarray(format='rgb24')``: grey becomes R = G = B,
     alpha is dropped (not composited), and 10/12/16-bit video is reduced to 8 bits per channel before the
-    division by 255. Decoding uses FFmpeg's threads (``thread_type='AUTO'``). Memory stays bounded: the
+    division by 255. Decoding uses FFmpeg's threads (``thread_type='AUTO'``) unless ``decode_threads`` says
+    otherwise. Memory stays bounded: the
     reader keeps one ``uint8`` batch buffer and never references a batch it has yielded. Each ``iter()``
     opens the file anew, so a reader can be iterated several times.
 
@@ -103,6 +104,9 @@ class VideoReader:
             the last ``H % shrink`` rows and ``W % shrink`` columns are left out. Block ``(i, j)`` is centred
             on pixel ``(shrink * (j + 0.5) - 0.5, shrink * (i + 0.5) - 0.5)``. The motion pass reads 720p
             frames this way at a ninth of the pixels, without copying the full-size planes.
+        decode_threads: FFmpeg decoding threads; 0 (default) lets FFmpeg choose (one per core). 1 decodes
+            on the calling thread only: for a reader that runs in its own thread beside other work (the
+            CLI's motion pass), where FFmpeg's extra threads would only compete for the same cores.
 
     Attributes:
         info: the :class:`VideoInfo` of the file (probed on construction, so bad files fail early).
@@ -127,9 +131,14 @@ class VideoReader:
         dtype: torch.dtype = torch.float32,
         pixel_format: str = "rgb24",
         shrink: int = 1,
+        decode_threads: int = 0,
     ) -> None:
         self.batch_size = _check_positive_int("batch_size", batch_size)
         self.shrink = _check_positive_int("shrink", shrink)
+        if not isinstance(decode_threads, numbers.Integral) or isinstance(decode_threads, bool) \
+                or decode_threads < 0:
+            raise ValueError(f"decode_threads must be an int >= 0, got {decode_threads!r}")
+        self.decode_threads = int(decode_threads)
         if shrink > 1 and pixel_format not in ("gray", "luma"):
             raise ValueError(f"shrink works on 'gray' or 'luma' frames, not {pixel_format!r}")
         if max_frames is not None:
@@ -232,6 +241,8 @@ class VideoReader:
         try:
             stream = select_video_stream(container, self.path)
             stream.thread_type = "AUTO"
+            if self.decode_threads:
+                stream.codec_context.thread_count = self.decode_threads
             width, height = self.info.width, self.info.height
             out_w, out_h = self.output_size
             limit = self.max_frames if self.max_frames is not None else math.inf

@@ -596,6 +596,19 @@ class TestPlanarFormats:
             writer.write(torch.zeros(1, 3, 48, 63))
 
 
+class TestDecodeThreads:
+    def test_same_frames_single_threaded(self, square_mp4):
+        auto = torch.cat([b.frames for b in VideoReader(square_mp4.path, batch_size=8, pixel_format="luma")])
+        single = torch.cat([b.frames for b in VideoReader(square_mp4.path, batch_size=8, pixel_format="luma",
+                                                          decode_threads=1)])
+        assert torch.equal(auto, single)
+
+    def test_errors(self, square_mp4):
+        for bad in (-1, 1.5, True):
+            with pytest.raises(ValueError, match="decode_threads"):
+                VideoReader(square_mp4.path, decode_threads=bad)
+
+
 class TestShrinkingReader:
     def test_block_means(self, square_mp4):
         full = torch.cat([b.frames for b in VideoReader(square_mp4.path, batch_size=8, pixel_format="luma",
