@@ -29,16 +29,6 @@ class StreamedMotion:
         self.num_replaced = num_replaced
 
 
-def motion_shrink_factor(height: int, width: int, min_height: int = 240, min_width: int = 320) -> int:
-    """The largest integer factor that keeps a ``height x width`` frame at least ``min_height x min_width``.
-
-    The motion estimator works at 120 px of height; frames shrunk first by this factor (``VideoReader``'s
-    ``shrink``: block means in C on uint8) keep at least twice that, so the estimator's own antialiased resize
-    still does the final reduction, on 1/9 of the pixels of a 720p frame. 1 for frames already that small.
-    """
-    return max(1, min(height // min_height, width // min_width))
-
-
 def shrunk_to_frame_pixels(homo: Tensor, factor: int) -> Tensor:
     """Pixel homographies ``(N, ..., 3, 3)`` of shrunk frames to the frames' own pixels.
 

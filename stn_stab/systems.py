@@ -1,27 +1,16 @@
 """The thesis's stabilisers (Ch. 5, 6, 7), selectable by name."""
 
-from typing import Dict, List, Optional
+from typing import Optional
 
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathSmoothingPlanner
 from stn_stab.smoothing import build_smoother
 from stn_stab.smoothing.units import TABLE_7_2_HOMOGRAPHY, TABLE_7_3_TRANSLATION
 from stn_stab.stabilizer import StabilizerModule
+from stn_stab.system_names import DEFAULT_METHOD, FILTERS, METHODS
 
-#: method name -> one-line description
-METHODS: Dict[str, str] = {
-    "homography-ma": "Ch. 5 output i: mean of the homographies to the previous n frames, scale clamp, warp",
-    "homography-ma-dual": "Ch. 5 output ii: mean of the n and n/2 means, scale clamp, warp",
-    "translation-ewma": "Ch. 6 output i: EWMA of the translations to the previous n frames, integer shift",
-    "translation-ewma-dual": "Ch. 6 output ii: mean of the n and n/2 EWMAs, integer shift",
-    "homography-filter": "Ch. 7: low-pass every homography parameter of the accumulated path, warp",
-    "translation-filter": "Ch. 7: low-pass the accumulated x/y translation, integer shift",
-    "similarity-filter": "Ch. 7 filters on a similarity path (scale, rotation, x, y): no shear, warp",
-    "translation-mvi": "Eq. 2.2 motion-vector integration with damping, integer shift",
-}
-FILTERS: List[str] = ["butterworth", "gaussian", "kalman", "fft", "moving_average", "ewma"]
-#: the system the CLI uses when no --method is given (chosen by measurement: docs/benchmarks.md)
-DEFAULT_METHOD = "homography-filter"
+__all__ = ["DEFAULT_METHOD", "FILTERS", "METHODS", "build_stabilizer", "default_level", "uses_full_frame"]
+
 DEFAULT_FILTER = "butterworth"
 DEFAULT_LEVEL = 60.0  # Table 7.2
 

@@ -5,7 +5,6 @@ from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.streaming import (
     StreamedMotion,
     estimate_stream,
-    motion_shrink_factor,
     render_stream,
     shrunk_to_frame_pixels,
 )
@@ -80,13 +79,6 @@ class TestRenderStream:
 
 
 class TestShrink:
-    def test_factor(self):
-        assert motion_shrink_factor(720, 1280) == 3
-        assert motion_shrink_factor(1080, 1920) == 4
-        assert motion_shrink_factor(2160, 3840) == 9
-        assert motion_shrink_factor(200, 640) == 1  # already near the estimator's 120 px
-        assert motion_shrink_factor(1280, 720) == 2  # portrait: the width limits it
-
     def test_shrunk_pixels_map_to_frame_pixels(self):
         # a block centred on frame pixel k (j + 0.5) - 0.5: a motion sending shrunk (j, i) to (j', i') sends
         # those block centres to each other

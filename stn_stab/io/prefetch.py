@@ -2,55 +2,88 @@
 
 import queue
 import threading
-from typing import Iterable, Iterator, TypeVar
+from typing import Generic, Iterable, Iterator, TypeVar
 
 T = TypeVar("T")
 _DONE = object()
 
 
+class Prefetcher(Generic[T]):
+    """Produce ``items`` in a daemon thread, from construction on, up to ``depth`` of them ahead; iterate to
+    get them in order.
+
+    FFmpeg (PyAV), OpenCV and torch release the GIL, so a decoding thread runs alongside the caller. Memory
+    grows by at most ``depth`` items. An exception in the producer is re-raised in the caller at the point it
+    would have occurred. :meth:`close` (also at the end of the iteration) stops the producer; it closes
+    ``items`` when that has a ``close`` (a reader generator closes its container).
+
+    Raises:
+        ValueError: ``depth < 1``.
+    """
+
+    def __init__(self, items: Iterable[T], depth: int = 2) -> None:
+        if depth < 1:
+            raise ValueError(f"depth must be >= 1, got {depth}")
+        self._buffer: queue.Queue[object] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._produced_all = threading.Event()
+        self._source = iter(items)
+        self._thread = threading.Thread(target=self._produce, name="stn_stab-prefetch", daemon=True)
+        self._thread.start()
+
+    def _put(self, item: object) -> bool:
+        # waits for room, but gives up once close() was called (there may be no consumer left)
+        while not self._stop.is_set():
+            try:
+                self._buffer.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _produce(self) -> None:
+        try:
+            for item in self._source:
+                if not self._put(item):
+                    return
+            self._produced_all.set()
+            self._put(_DONE)
+        except BaseException as err:  # noqa: BLE001 - handed to the consumer
+            self._put(err)
+        finally:
+            close = getattr(self._source, "close", None)
+            if close is not None:
+                close()
+
+    @property
+    def produced_all(self) -> bool:
+        """Whether the producer has produced every item (some may still wait in the buffer)."""
+        return self._produced_all.is_set()
+
+    def __iter__(self) -> Iterator[T]:
+        try:
+            while True:
+                item = self._buffer.get()
+                if item is _DONE:
+                    return
+                if isinstance(item, BaseException):
+                    raise item
+                yield item  # type: ignore[misc]
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Stop the producer and wait for it (at most 5 s); the items not taken are dropped."""
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+
 def prefetch(items: Iterable[T], depth: int = 2) -> Iterator[T]:
     """Yield ``items`` in order while a daemon thread produces up to ``depth`` of them ahead.
 
-    FFmpeg (PyAV) and torch both release the GIL, so a decoding thread runs alongside the caller.
-    Memory grows by at most ``depth`` items. An exception in the producer is re-raised in the caller at the
-    point it would have occurred; closing the generator early stops the producer.
+    As :class:`Prefetcher`, but the thread starts only when the iteration does; closing the generator early
+    stops the producer.
     """
     if depth < 1:
         raise ValueError(f"depth must be >= 1, got {depth}")
-    buffer: queue.Queue[object] = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-
-    source = iter(items)
-
-    def produce() -> None:
-        try:
-            for item in source:
-                while not stop.is_set():
-                    try:
-                        buffer.put(item, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-            buffer.put(_DONE)
-        except BaseException as err:  # noqa: BLE001 - handed to the consumer
-            buffer.put(err)
-        finally:
-            close = getattr(source, "close", None)
-            if close is not None:
-                close()  # e.g. a reader generator closes its container
-
-    thread = threading.Thread(target=produce, name="stn_stab-prefetch", daemon=True)
-    thread.start()
-    try:
-        while True:
-            item = buffer.get()
-            if item is _DONE:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            yield item  # type: ignore[misc]
-    finally:
-        stop.set()
-        thread.join(timeout=5.0)
+    yield from Prefetcher(items, depth)

@@ -8,42 +8,29 @@ variable-frame-rate video can be read and written back with the same timing.
 import math
 import numbers
 import os
-import warnings
 from fractions import Fraction
-from typing import Dict, Iterator, List, NamedTuple, Optional, Tuple, Union
+from typing import Dict, Iterable, Iterator, List, NamedTuple, Optional, Tuple, Union
 
 import av
 import av.error
-import cv2
 import numpy as np
 import torch
 
 from stn_stab.io.atomic import AtomicOutputFile
 from stn_stab.io.audio import AudioPassthrough
-from stn_stab.io.errors import CorruptVideoError
+from stn_stab.io.decoding import PIXEL_FORMATS, FrameDecoder
 from stn_stab.io.paths import check_output_path, check_output_target
 from stn_stab.io.probe import (
     ColorTags,
     VideoInfo,
-    ffmpeg_reason,
     normalise_rotation,
-    open_input,
     probe_video,
-    select_video_stream,
 )
 
 __all__ = ["ColorTags", "FrameBatch", "VideoReader", "VideoWriter", "VideoInfo", "probe_video", "PIXEL_FORMATS"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 FrameRate = Union[int, float, Fraction]  # any numbers.Real
-
-#: What :class:`VideoReader` can yield: ``rgb24`` (RGB frames), ``gray`` (FFmpeg's full-range grey),
-#: ``luma`` (the stored luma plane as it is, no range conversion: the cheapest input of the motion pass) and
-#: ``yuv420p`` (packed I420 uint8 planes ``(N, H * 3 // 2, W)``, see :mod:`stn_stab.synthesis.yuv420_render`).
-PIXEL_FORMATS = ("rgb24", "gray", "luma", "yuv420p")
-# 8-bit formats whose first plane is the full-resolution luma
-_LUMA_FIRST_FORMATS = ("yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "nv12", "nv21",
-                       "yuva420p", "gray")
 
 # Encoders that take x264-style rate-control options.
 _CRF_CODECS = ("libx264", "libx264rgb", "libx265")
@@ -134,37 +121,25 @@ class VideoReader:
         decode_threads: int = 0,
     ) -> None:
         self.batch_size = _check_positive_int("batch_size", batch_size)
-        self.shrink = _check_positive_int("shrink", shrink)
-        if not isinstance(decode_threads, numbers.Integral) or isinstance(decode_threads, bool) \
-                or decode_threads < 0:
-            raise ValueError(f"decode_threads must be an int >= 0, got {decode_threads!r}")
-        self.decode_threads = int(decode_threads)
-        if shrink > 1 and pixel_format not in ("gray", "luma"):
-            raise ValueError(f"shrink works on 'gray' or 'luma' frames, not {pixel_format!r}")
-        if max_frames is not None:
-            _check_positive_int("max_frames", max_frames)
         if not isinstance(dtype, torch.dtype) or not (dtype.is_floating_point or dtype == torch.uint8):
             raise TypeError(f"dtype must be a floating torch.dtype or torch.uint8, got {dtype}")
-        if pixel_format not in PIXEL_FORMATS:
-            raise ValueError(f"pixel_format must be one of {', '.join(PIXEL_FORMATS)}, got {pixel_format!r}")
         if pixel_format == "yuv420p" and dtype != torch.uint8:
             raise ValueError("pixel_format 'yuv420p' gives packed uint8 planes: use dtype=torch.uint8")
+        self.decoder = FrameDecoder(path, pixel_format, shrink, decode_threads, max_frames)
         self.pixel_format = pixel_format
+        self.shrink = self.decoder.config.shrink
+        self.max_frames = self.decoder.config.max_frames
         self.channels = 3 if pixel_format == "rgb24" else 1
-        self.path = os.fspath(path)
+        self.path = self.decoder.config.path
         self.device = torch.device(device)
-        self.max_frames = max_frames
         self.dtype = dtype
-        self.info = probe_video(self.path, min_frames=0)
+        self.info = self.decoder.info
         self.time_base: Fraction = self.info.time_base
-        if pixel_format == "yuv420p" and (self.info.width % 2 or self.info.height % 2):
-            raise ValueError(f"{self.path}: {self.info.width}x{self.info.height} has an odd size, which 4:2:0 "
-                             "cannot hold; read it as 'rgb24'")
 
     @property
     def output_size(self) -> Tuple[int, int]:
         """``(width, height)`` of the yielded frames (the video's, divided by ``shrink``)."""
-        return self.info.width // self.shrink, self.info.height // self.shrink
+        return self.decoder.output_size
 
     @property
     def num_frames(self) -> int:
@@ -174,58 +149,34 @@ class VideoReader:
         return min(self.info.num_frames, self.max_frames)
 
     def __iter__(self) -> Iterator[FrameBatch]:
-        return self._batches()
+        return self.batches_from(iter(self.decoder))
 
-    def _decoded_frames(self, container: "av.container.InputContainer", stream) -> Iterator["av.VideoFrame"]:
-        """Decoded frames in presentation order; damaged data becomes :class:`CorruptVideoError`.
+    def batches_from(self, decoded: Iterable[Tuple[np.ndarray, int]]) -> Iterator[FrameBatch]:
+        """Batch frames that a :class:`FrameDecoder` with this reader's ``decoder.config`` decodes.
 
-        A packet the demuxer flags as corrupt (a truncated file's last packet) is an error too: with frame
-        threading FFmpeg conceals the decode error of such a packet instead of reporting it.
+        ``iter(reader)`` is ``reader.batches_from(reader.decoder)``. This lets a decoder that was started
+        elsewhere (in a thread, before torch loaded: :mod:`stn_stab.motion_input`) feed the reader.
         """
-        packets = container.demux(stream)
-        count = 0
-        while True:
-            try:
-                packet = next(packets)
-                if packet.is_corrupt:
-                    raise CorruptVideoError(
-                        f"{self.path}: corrupt video data after frame {count} (damaged or truncated packet)"
-                    )
-                frames = packet.decode()
-            except StopIteration:
-                return
-            except av.error.FFmpegError as err:
-                raise CorruptVideoError(
-                    f"{self.path}: corrupt video data after frame {count} ({ffmpeg_reason(err)})"
-                ) from err
-            for frame in frames:
-                count += 1
-                yield frame
-
-    def _frame_pts(self, frame: "av.VideoFrame", previous: Optional[int], index: int) -> int:
-        stamp = frame.pts
-        if stamp is None:
-            stamp = getattr(frame, "best_effort_timestamp", None)
-        if stamp is None:
-            fps = self.info.fps_fraction or Fraction(25)
-            step = 1 / (fps * self.time_base)
-            stamp = round(previous + step) if previous is not None else round(index * step)
-        return int(stamp)
-
-    def _frame_array(self, frame: "av.VideoFrame", width: int, height: int) -> np.ndarray:
-        if self.pixel_format == "luma" and frame.format.name in _LUMA_FIRST_FORMATS \
-                and frame.width == width and frame.height == height:
-            # the stored luma plane itself: no conversion (rows may be padded to the plane's line size)
-            plane = frame.planes[0]
-            array = np.frombuffer(plane, np.uint8).reshape(height, plane.line_size)[:, :width]
-        else:
-            fmt = "gray" if self.pixel_format == "luma" else self.pixel_format
-            array = frame.to_ndarray(format=fmt, width=width, height=height)
-        if self.shrink > 1:
-            out_h, out_w = height // self.shrink, width // self.shrink
-            array = cv2.resize(array[:out_h * self.shrink, :out_w * self.shrink], (out_w, out_h),
-                               interpolation=cv2.INTER_AREA)
-        return array
+        out_w, out_h = self.output_size
+        # One reusable buffer: the float conversion in _to_output copies, so a yielded batch never aliases it.
+        rows = self.info.height * 3 // 2 if self.pixel_format == "yuv420p" else out_h
+        buffer = torch.empty((self.batch_size, rows, out_w, self.channels), dtype=torch.uint8)
+        pts: List[int] = []
+        first_index = 0
+        index = 0
+        for array, stamp in decoded:
+            # a 2-D plane (possibly a strided view) gets its channel axis as a view: one copy, into the buffer
+            source = torch.from_numpy(array)
+            source = source.unsqueeze(-1) if source.dim() == 2 else source.reshape(rows, out_w, self.channels)
+            buffer[len(pts)].copy_(source)
+            pts.append(stamp)
+            index += 1
+            if len(pts) == self.batch_size:
+                yield FrameBatch(self._to_output(buffer), pts, first_index)
+                pts = []
+                first_index = index
+        if pts:
+            yield FrameBatch(self._to_output(buffer[: len(pts)]), pts, first_index)
 
     def _to_output(self, frames_u8: torch.Tensor) -> torch.Tensor:
         """``(N, H, W, C)`` uint8 -> ``(N, C, H, W)`` float in ``[0, 1]`` (or uint8) on the target device."""
@@ -235,53 +186,6 @@ class VideoReader:
         if self.dtype == torch.uint8:
             return frames.contiguous().clone() if frames.data_ptr() == frames_u8.data_ptr() else frames.contiguous()
         return frames.to(dtype=self.dtype, memory_format=torch.contiguous_format).div_(255.0)
-
-    def _batches(self) -> Iterator[FrameBatch]:
-        container = open_input(self.path)
-        try:
-            stream = select_video_stream(container, self.path)
-            stream.thread_type = "AUTO"
-            if self.decode_threads:
-                stream.codec_context.thread_count = self.decode_threads
-            width, height = self.info.width, self.info.height
-            out_w, out_h = self.output_size
-            limit = self.max_frames if self.max_frames is not None else math.inf
-            # One reusable buffer: the float conversion in _to_output copies, so a yielded batch never
-            # aliases it.
-            rows = height * 3 // 2 if self.pixel_format == "yuv420p" else out_h
-            buffer = torch.empty((self.batch_size, rows, out_w, self.channels), dtype=torch.uint8)
-            pts: List[int] = []
-            first_index = 0
-            index = 0
-            previous: Optional[int] = None
-            for frame in self._decoded_frames(container, stream):
-                # Frames are rescaled to the first frame's size should the resolution change mid-stream.
-                array = self._frame_array(frame, width, height)
-                # a 2-D plane (possibly a strided view) gets its channel axis as a view: one copy, into the buffer
-                source = torch.from_numpy(array)
-                source = source.unsqueeze(-1) if source.dim() == 2 else source.reshape(rows, out_w, self.channels)
-                buffer[len(pts)].copy_(source)
-                previous = self._frame_pts(frame, previous, index)
-                pts.append(previous)
-                index += 1
-                if len(pts) == self.batch_size:
-                    yield FrameBatch(self._to_output(buffer), pts, first_index)
-                    pts = []
-                    first_index = index
-                if index >= limit:
-                    break
-            if pts:
-                yield FrameBatch(self._to_output(buffer[: len(pts)]), pts, first_index)
-            if index < min(limit, self.info.num_frames) and self.info.frame_count_source == "container":
-                # A file cut at a packet boundary just ends early; MP4 edit lists can also cause this.
-                warnings.warn(
-                    f"{self.path}: the video ended after {index} of the {self.info.num_frames} frames its "
-                    "header states (truncated file?)",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
-        finally:
-            container.close()
 
 
 def _to_fraction(name: str, value: FrameRate) -> Fraction:

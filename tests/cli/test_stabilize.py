@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from stn_stab import streaming
-from stn_stab.cli import stabilize
+from stn_stab.cli import stabilize_file
 from stn_stab.io import probe_video
 from stn_stab.motion.estimator import MotionEstimator
 
@@ -277,7 +277,7 @@ class TestBadInput:
         def denied(path, min_frames=1):
             raise PermissionError(13, "Permission denied", path)
 
-        monkeypatch.setattr(stabilize, "probe_video", denied)
+        monkeypatch.setattr(stabilize_file, "probe_video", denied)
         result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"))
         helpers.assert_one_line_error(result, "Permission denied")
 
@@ -578,19 +578,19 @@ class TestNonFiniteMotion:
 
 class TestHelpers:
     def test_strictly_increasing(self):
-        assert stabilize.strictly_increasing([0, 5, 5, 3, 9]) == ([0, 5, 6, 7, 9], 2)
-        assert stabilize.strictly_increasing([0, 1, 2]) == ([0, 1, 2], 0)
+        assert stabilize_file.strictly_increasing([0, 5, 5, 3, 9]) == ([0, 5, 6, 7, 9], 2)
+        assert stabilize_file.strictly_increasing([0, 1, 2]) == ([0, 1, 2], 0)
 
     def test_repeated_timestamps_are_fixed(self, plain_mp4, tmp_path, helpers, monkeypatch):
         from stn_stab.io import VideoReader
 
-        real_iter = VideoReader.__iter__
+        real_batches = VideoReader.batches_from
 
-        def repeating(reader):
-            for batch in real_iter(reader):
+        def repeating(reader, decoded):
+            for batch in real_batches(reader, decoded):
                 yield batch._replace(pts=[batch.pts[0]] * len(batch.pts))
 
-        monkeypatch.setattr(VideoReader, "__iter__", repeating)
+        monkeypatch.setattr(VideoReader, "batches_from", repeating)
         output = str(tmp_path / "o.mp4")
         result = helpers.run_stabilize(plain_mp4.path, output)
         assert result.code == 0
@@ -598,3 +598,36 @@ class TestHelpers:
                                     "one tick"]
         pts = helpers.decoded_pts(output)
         assert len(pts) == plain_mp4.num_frames and pts == sorted(set(pts))
+
+
+class TestMotionInputHandOver:
+    """``stabilize_file`` uses the motion pass's frames decoded ahead only when they are the right ones."""
+
+    @staticmethod
+    def parsed(*argv: str):
+        import argparse
+
+        from stn_stab.cli.stabilize import add_arguments
+
+        parser = argparse.ArgumentParser()
+        add_arguments(parser)
+        return parser.parse_args([*argv, "--quiet"])
+
+    def test_matching_frames_are_used(self, plain_mp4, tmp_path):
+        from stn_stab.motion_input import MotionInput
+
+        ahead = MotionInput.start(plain_mp4.path)
+        summary = stabilize_file.stabilize_file(self.parsed(plain_mp4.path, "-o", str(tmp_path / "o.mp4")), ahead)
+        assert summary["frames"] == 10
+        assert ahead.decoded_all and ahead.frames._buffer.empty()  # all taken by the motion pass
+        assert not ahead.frames._thread.is_alive()
+
+    def test_another_files_frames_are_replaced(self, plain_mp4, full_mp4, tmp_path, helpers):
+        from stn_stab.motion_input import MotionInput
+
+        other = MotionInput.start(full_mp4.path)
+        output = str(tmp_path / "o.mp4")
+        summary = stabilize_file.stabilize_file(self.parsed(plain_mp4.path, "-o", output), other)
+        assert summary["frames"] == 10 and len(helpers.decoded_pts(output)) == 10
+        assert not other.frames._thread.is_alive()  # closed, not left running
+

@@ -2,7 +2,7 @@ import threading
 
 import pytest
 
-from stn_stab.io.prefetch import prefetch
+from stn_stab.io.prefetch import Prefetcher, prefetch
 
 
 class TestPrefetch:
@@ -49,3 +49,41 @@ class TestPrefetch:
     def test_bad_depth(self):
         with pytest.raises(ValueError):
             next(prefetch([1], depth=0))
+
+
+class TestPrefetcher:
+    def test_produces_before_the_iteration_starts(self):
+        produced = threading.Event()
+
+        def source():
+            produced.set()
+            yield from range(3)
+
+        ahead = Prefetcher(source(), depth=4)
+        assert produced.wait(5.0)  # nobody has iterated yet
+        ahead._thread.join(5.0)
+        assert ahead.produced_all
+        assert list(ahead) == [0, 1, 2]
+
+    def test_produced_all_is_false_while_items_remain(self):
+        ahead = Prefetcher(iter(range(10)), depth=2)
+        assert not ahead.produced_all  # 8 items cannot have been produced into a buffer of 2
+        assert list(ahead) == list(range(10)) and ahead.produced_all
+
+    def test_close_without_iterating_stops_and_closes_the_source(self):
+        closed = threading.Event()
+
+        def source():
+            try:
+                yield from range(1000)
+            finally:
+                closed.set()
+
+        ahead = Prefetcher(source(), depth=2)  # fills its buffer, then waits
+        ahead.close()
+        assert closed.wait(5.0)
+        assert not ahead._thread.is_alive()
+
+    def test_bad_depth(self):
+        with pytest.raises(ValueError, match="depth"):
+            Prefetcher([1], depth=0)

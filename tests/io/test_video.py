@@ -171,28 +171,28 @@ class TestVideoReader:
     def test_max_frames_stops_decoding(self, long_mp4):
         reader = VideoReader(long_mp4.path, batch_size=4, max_frames=6)
         decoded = []
-        original = reader._decoded_frames
+        original = reader.decoder._decoded_frames
 
         def counting(container, stream):
             for frame in original(container, stream):
                 decoded.append(frame.pts)
                 yield frame
 
-        reader._decoded_frames = counting
+        reader.decoder._decoded_frames = counting
         assert sum(b.frames.shape[0] for b in reader) == 6
         assert len(decoded) == 6
 
     def test_lazy_decoding(self, long_mp4):
         reader = VideoReader(long_mp4.path, batch_size=4)
         decoded = []
-        original = reader._decoded_frames
+        original = reader.decoder._decoded_frames
 
         def counting(container, stream):
             for frame in original(container, stream):
                 decoded.append(frame.pts)
                 yield frame
 
-        reader._decoded_frames = counting
+        reader.decoder._decoded_frames = counting
         batches = iter(reader)
         next(batches)
         assert len(decoded) == 4  # nothing decoded ahead of the consumer
@@ -604,8 +604,10 @@ class TestDecodeThreads:
         assert torch.equal(auto, single)
 
     def test_errors(self, square_mp4):
-        for bad in (-1, 1.5, True):
-            with pytest.raises(ValueError, match="decode_threads"):
+        with pytest.raises(ValueError, match="decode_threads"):
+            VideoReader(square_mp4.path, decode_threads=-1)
+        for bad in (1.5, True):
+            with pytest.raises(TypeError, match="decode_threads"):
                 VideoReader(square_mp4.path, decode_threads=bad)
 
 

@@ -1,0 +1,81 @@
+"""What the motion pass reads, and reading it ahead: the luma plane shrunk by an integer factor, decoded in a
+thread of its own.
+
+Torch-free (PyAV, numpy, OpenCV), so the command line starts it before torch has loaded: ``import torch``
+takes 1.4-1.8 s of a 2-core machine's time while the other core would idle, and a 10 s 720p clip decodes in
+about 0.9 s.
+"""
+
+from typing import Optional
+
+from stn_stab.io.decoding import FrameDecoder, PathLike
+from stn_stab.io.prefetch import Prefetcher
+from stn_stab.io.probe import VideoInfo, probe_video
+
+#: frames decoded ahead at most: enough to hold a 10 s clip, so that its decoding ends while torch loads. About
+#: 100 KB each for 720p shrunk by 3 (30 MB), at most ~460 KB for a frame just too small to shrink (140 MB).
+MOTION_AHEAD_FRAMES = 320
+
+
+def motion_shrink_factor(height: int, width: int, min_height: int = 240, min_width: int = 320) -> int:
+    """The largest integer factor that keeps a ``height x width`` frame at least ``min_height x min_width``.
+
+    The motion estimator works at 120 px of height; frames shrunk first by this factor (``VideoReader``'s
+    ``shrink``: block means in C on uint8) keep at least twice that, so the estimator's own antialiased resize
+    still does the final reduction, on 1/9 of the pixels of a 720p frame. 1 for frames already that small.
+    """
+    return max(1, min(height // min_height, width // min_width))
+
+
+def motion_decoder(path: PathLike, info: Optional[VideoInfo] = None) -> FrameDecoder:
+    """The motion pass's decoder of ``path``: the stored luma plane as it is, shrunk by
+    :func:`motion_shrink_factor`, FFmpeg single-threaded (it runs on a core of its own beside torch).
+
+    Raises:
+        VideoError: as :func:`~stn_stab.io.probe.probe_video`, when ``info`` is not given.
+    """
+    info = info if info is not None else probe_video(path, min_frames=0)
+    return FrameDecoder(path, "luma", motion_shrink_factor(info.height, info.width), decode_threads=1, info=info)
+
+
+class MotionInput:
+    """The motion pass's frames, decoded ahead in a daemon thread from construction on.
+
+    Iterate over :attr:`frames` (``(image, pts)`` as :class:`~stn_stab.io.decoding.FrameDecoder` gives) once;
+    :meth:`close` stops the thread (also usable as a context manager).
+
+    Args:
+        decoder: usually :func:`motion_decoder`.
+        ahead: most frames decoded ahead of the consumer.
+    """
+
+    def __init__(self, decoder: FrameDecoder, ahead: int = MOTION_AHEAD_FRAMES) -> None:
+        self.decoder = decoder
+        self.frames = Prefetcher(decoder, depth=ahead)
+
+    @classmethod
+    def start(cls, path: PathLike) -> Optional["MotionInput"]:
+        """Start reading ``path`` ahead, or ``None`` when it cannot be probed.
+
+        A speculative start, before the arguments have been checked: whoever consumes it reports the
+        problems with the input (probing it again), so none is raised here.
+        """
+        try:
+            return cls(motion_decoder(path))
+        except Exception:  # noqa: BLE001 - reported by the run that follows, with its own checks
+            return None
+
+    @property
+    def decoded_all(self) -> bool:
+        """Whether every frame has been decoded (some may not have been taken yet)."""
+        return self.frames.produced_all
+
+    def close(self) -> None:
+        """Stop decoding and drop the frames not taken."""
+        self.frames.close()
+
+    def __enter__(self) -> "MotionInput":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

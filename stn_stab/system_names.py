@@ -1,0 +1,21 @@
+"""The names of the thesis's stabilisers and path filters (torch-free: the command line's choices).
+
+:mod:`stn_stab.systems` builds them.
+"""
+
+from typing import Dict, List
+
+#: method name -> one-line description
+METHODS: Dict[str, str] = {
+    "homography-ma": "Ch. 5 output i: mean of the homographies to the previous n frames, scale clamp, warp",
+    "homography-ma-dual": "Ch. 5 output ii: mean of the n and n/2 means, scale clamp, warp",
+    "translation-ewma": "Ch. 6 output i: EWMA of the translations to the previous n frames, integer shift",
+    "translation-ewma-dual": "Ch. 6 output ii: mean of the n and n/2 EWMAs, integer shift",
+    "homography-filter": "Ch. 7: low-pass every homography parameter of the accumulated path, warp",
+    "translation-filter": "Ch. 7: low-pass the accumulated x/y translation, integer shift",
+    "similarity-filter": "Ch. 7 filters on a similarity path (scale, rotation, x, y): no shear, warp",
+    "translation-mvi": "Eq. 2.2 motion-vector integration with damping, integer shift",
+}
+FILTERS: List[str] = ["butterworth", "gaussian", "kalman", "fft", "moving_average", "ewma"]
+#: the system the CLI uses when no --method is given (chosen by measurement: docs/benchmarks.md)
+DEFAULT_METHOD = "homography-filter"
