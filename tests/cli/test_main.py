@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 import stn_stab
-from stn_stab.__main__ import main
+from stn_stab.__main__ import console_main, main
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -64,7 +64,7 @@ class TestMain:
             scripts = tomllib.load(handle)["project"]["scripts"]
         module_name, _, attr = scripts["stn-stab"].partition(":")
         assert module_name == "stn_stab.__main__"
-        assert getattr(sys.modules[module_name], attr) is main
+        assert getattr(sys.modules[module_name], attr) is console_main
 
 
 class TestSubprocess:
@@ -81,3 +81,15 @@ class TestSubprocess:
         assert proc.stdout == ""
         assert os.listdir(tmp_path) == []
         assert helpers.sha256(garbage_mp4) == digest
+
+    def test_success_keeps_the_output_and_the_summary(self, plain_mp4, tmp_path, helpers):
+        # the process ends with os._exit after main(): the video and the summary line must be complete by then
+        output = tmp_path / "out.mp4"
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
+                   OMP_NUM_THREADS="1")
+        proc = subprocess.run([sys.executable, "-m", "stn_stab", "stabilize", plain_mp4.path, "-o", str(output)],
+                              capture_output=True, text=True, timeout=300, env=env, cwd=str(tmp_path))
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.startswith(f"{output}: 10 frames, 96x72 -> ") and proc.stdout.endswith("\n")
+        assert os.listdir(tmp_path) == ["out.mp4"]
+        assert len(helpers.decoded_pts(str(output))) == 10
