@@ -631,3 +631,10 @@ class TestMotionInputHandOver:
         assert summary["frames"] == 10 and len(helpers.decoded_pts(output)) == 10
         assert not other.frames._thread.is_alive()  # closed, not left running
 
+
+    def test_the_gil_switch_interval_is_restored(self, plain_mp4, tmp_path, helpers):
+        import sys
+
+        before = sys.getswitchinterval()
+        assert helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4")).code == 0
+        assert sys.getswitchinterval() == before
