@@ -113,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
         The exit code: 0, 2 (bad input or arguments), 1 (internal error) or 130 (interrupted).
     """
     def stabilize() -> dict:
+        check_args(args)  # bad arguments fail at once, before any decoding or torch
         # the motion pass's decoding starts first, in a thread, and runs while torch loads
         motion_input = MotionInput.start(args.input)
         try:

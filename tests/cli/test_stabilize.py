@@ -638,3 +638,12 @@ class TestMotionInputHandOver:
         before = sys.getswitchinterval()
         assert helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4")).code == 0
         assert sys.getswitchinterval() == before
+
+    def test_bad_arguments_fail_before_any_decoding(self, plain_mp4, tmp_path, helpers, monkeypatch):
+        from stn_stab.motion_input import MotionInput
+
+        started = []
+        monkeypatch.setattr(MotionInput, "start", classmethod(lambda cls, path: started.append(path)))
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--crop", "0.95")
+        helpers.assert_one_line_error(result, "--crop must be in [0, 0.9)")
+        assert started == []
