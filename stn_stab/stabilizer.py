@@ -7,12 +7,15 @@ from torch import Tensor, nn
 
 from stn_stab.geometry import axis_affine
 from stn_stab.motion.estimator import MotionEstimator
+from stn_stab.planning.camera_path import chain_lags
 from stn_stab.synthesis.crop import crop_size
 from stn_stab.synthesis.homography_warp import homography_warp
 from stn_stab.synthesis.integer_translate import integer_translate
 from stn_stab.synthesis.scale_clamp import scale_clamp
 
 SYNTHESES: List[str] = ["warp", "translate"]
+#: how the motion to the previous frames is obtained for planners that need several lags (Ch. 5/6)
+LAG_MOTIONS: List[str] = ["direct", "chained"]
 
 
 def crop_offset(height: int, width: int, ratio: float) -> Tuple[int, int, int, int]:
@@ -39,17 +42,24 @@ class StabilizerModule(nn.Module):
             and crop without interpolation, Ch. 6).
         crop_ratio: border crop, in total over both sides (thesis: 0.1, i.e. 5 % per side).
         clamp_scale: apply the thesis's scale clamp (Ch. 5: at most 2x / at least 0.5x the previous scale).
+        lag_motion: for planners that need several lags (Ch. 5/6: the previous n frames): ``"direct"``
+            estimates every lagged pair with the network, as the thesis does (n estimates per frame);
+            ``"chained"`` estimates lag 1 only and composes the others
+            (:func:`~stn_stab.planning.camera_path.chain_lags`). No effect on lag-1 planners.
     """
 
     synthesis: str
     crop_ratio: float
     clamp_scale: bool
+    lag_motion: str
 
     def __init__(self, estimator: MotionEstimator, planner: nn.Module, synthesis: str = "warp",
-                 crop_ratio: float = 0.1, clamp_scale: bool = False) -> None:
+                 crop_ratio: float = 0.1, clamp_scale: bool = False, lag_motion: str = "direct") -> None:
         super().__init__()
         if synthesis not in SYNTHESES:
             raise ValueError(f"synthesis must be one of {SYNTHESES}, got {synthesis!r}")
+        if lag_motion not in LAG_MOTIONS:
+            raise ValueError(f"lag_motion must be one of {LAG_MOTIONS}, got {lag_motion!r}")
         if not 0.0 <= crop_ratio < 1.0:
             raise ValueError(f"crop_ratio must be in [0, 1), got {crop_ratio}")
         self.estimator = estimator
@@ -57,17 +67,26 @@ class StabilizerModule(nn.Module):
         self.synthesis = synthesis
         self.crop_ratio = float(crop_ratio)
         self.clamp_scale = clamp_scale
+        self.lag_motion = lag_motion
 
     def lags(self) -> List[int]:
-        """The frame lags the planner needs motion for (``[1]`` for the path filters, ``1..n`` for Ch. 5/6)."""
+        """The frame lags to estimate: the planner's (``[1]`` for the path filters, ``1..n`` for Ch. 5/6), or
+        ``[1]`` with ``lag_motion="chained"``."""
+        if self.lag_motion == "chained":
+            return [1]
         return self.planner.lags
 
     def estimate(self, video: Tensor) -> Tuple[Tensor, Tensor]:
-        """Stage 1: ``past_homo_cur`` ``(T, L, 3, 3)`` and validity ``(T, L)`` for the planner's lags."""
-        return self.estimator.lagged(video, self.planner.lags)
+        """Stage 1: ``past_homo_cur`` ``(T, L, 3, 3)`` and validity ``(T, L)`` for :meth:`lags`."""
+        return self.estimator.lagged(video, self.lags())
 
     def plan(self, past_homo_cur: Tensor, valid: Tensor, height: int, width: int) -> Tensor:
-        """Stage 2: corrections ``stable_homo_cur`` ``(T, 3, 3)`` (pixel coordinates, frame ``t`` -> output ``t``)."""
+        """Stage 2: corrections ``stable_homo_cur`` ``(T, 3, 3)`` (pixel coordinates, frame ``t`` -> output ``t``).
+
+        ``past_homo_cur`` and ``valid`` hold the motion for :meth:`lags`, as :meth:`estimate` returns it.
+        """
+        if self.lag_motion == "chained":
+            past_homo_cur, valid = chain_lags(past_homo_cur[:, 0], self.planner.lags)
         corrections = self.planner(past_homo_cur, valid, height, width)
         if self.clamp_scale:
             corrections = scale_clamp(corrections.unsqueeze(0), height, width).squeeze(0)

@@ -19,3 +19,6 @@ METHODS: Dict[str, str] = {
 FILTERS: List[str] = ["butterworth", "gaussian", "kalman", "fft", "moving_average", "ewma"]
 #: the system the CLI uses when no --method is given (chosen by measurement: docs/benchmarks.md)
 DEFAULT_METHOD = "homography-filter"
+#: how the Ch. 5/6 systems get the motion to the previous n frames (see build_stabilizer)
+LAG_MOTIONS: List[str] = ["direct", "chained"]
+DEFAULT_LAG_MOTION = "direct"

@@ -7,9 +7,10 @@ from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathS
 from stn_stab.smoothing import build_smoother
 from stn_stab.smoothing.units import TABLE_7_2_HOMOGRAPHY, TABLE_7_3_TRANSLATION
 from stn_stab.stabilizer import StabilizerModule
-from stn_stab.system_names import DEFAULT_METHOD, FILTERS, METHODS
+from stn_stab.system_names import DEFAULT_LAG_MOTION, DEFAULT_METHOD, FILTERS, METHODS
 
-__all__ = ["DEFAULT_METHOD", "FILTERS", "METHODS", "build_stabilizer", "default_level", "uses_full_frame"]
+__all__ = ["DEFAULT_LAG_MOTION", "DEFAULT_METHOD", "FILTERS", "METHODS", "build_stabilizer", "default_level",
+           "uses_full_frame"]
 
 DEFAULT_FILTER = "butterworth"
 DEFAULT_LEVEL = 60.0  # Table 7.2
@@ -39,7 +40,8 @@ def uses_full_frame(method: str) -> bool:
 def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = None,
                      level: Optional[float] = None, fps: float = 30.0,
                      estimator: Optional[MotionEstimator] = None, crop_ratio: float = 0.1,
-                     window: int = 20, damping: float = 0.9) -> StabilizerModule:
+                     window: int = 20, damping: float = 0.9,
+                     lag_motion: str = DEFAULT_LAG_MOTION) -> StabilizerModule:
     """Build a named stabiliser.
 
     Args:
@@ -52,6 +54,9 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         crop_ratio: border crop (thesis 0.1).
         window: n of the Ch. 5 / 6 systems (thesis 20).
         damping: k of the MVI system.
+        lag_motion: how the Ch. 5/6 systems get the motion to the previous ``window`` frames (``"direct"``: the
+            network on every pair, ``"chained"``: composed from frame-to-frame motion; see
+            :class:`~stn_stab.stabilizer.StabilizerModule`). The other systems use lag 1 only.
 
     Raises:
         ValueError: unknown method or filter, or a filter given to a method without one.
@@ -73,8 +78,8 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         raise ValueError(f"method {method!r} takes no --filter/--level (use a *-filter method)")
     if method.startswith("homography-ma"):
         planner = LagAveragePlanner(window, "mean", method.endswith("dual"), "homography")
-        return StabilizerModule(estimator, planner, "warp", crop_ratio, clamp_scale=True)
+        return StabilizerModule(estimator, planner, "warp", crop_ratio, clamp_scale=True, lag_motion=lag_motion)
     if method.startswith("translation-ewma"):
         planner = LagAveragePlanner(window, "ewma", method.endswith("dual"), "translation")
-        return StabilizerModule(estimator, planner, "translate", crop_ratio)
+        return StabilizerModule(estimator, planner, "translate", crop_ratio, lag_motion=lag_motion)
     return StabilizerModule(estimator, MotionIntegrationPlanner(damping, "translation"), "translate", crop_ratio)

@@ -7,7 +7,7 @@ from torchmetrics.functional.image import structural_similarity_index_measure as
 
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.motion.localization import LocalizationNet
-from stn_stab.planning import LagAveragePlanner, PathSmoothingPlanner
+from stn_stab.planning import LagAveragePlanner, PathSmoothingPlanner, chain_lags
 from stn_stab.smoothing import EWMA
 from stn_stab.stabilizer import StabilizerModule, crop_offset, describe
 from stn_stab.synthesis import crop_size, homography_warp
@@ -162,6 +162,28 @@ class TestStabilizerModule:
         with torch.jit.optimized_execution(False):
             torch.testing.assert_close(scripted(frames), eager, atol=1e-5, rtol=0.0)
             torch.testing.assert_close(scripted(frames[None])[0], eager, atol=1e-5, rtol=0.0)
+
+    def test_chained_lag_motion(self):
+        planner = LagAveragePlanner(4, "mean", False, "homography")
+        direct = StabilizerModule(tiny_estimator(), planner, "warp", lag_motion="direct")
+        chained = StabilizerModule(tiny_estimator(), planner, "warp", lag_motion="chained")
+        assert direct.lags() == [1, 2, 3, 4] and chained.lags() == [1]
+        frames = video(8)
+        lag_one, valid = chained.estimate(frames)
+        assert lag_one.shape == (8, 1, 3, 3) and valid.shape == (8, 1)
+        # the plan from the lag-1 motion equals the direct plan given the composed lags
+        composed, composed_valid = chain_lags(lag_one[:, 0], [1, 2, 3, 4])
+        torch.testing.assert_close(chained.plan(lag_one, valid, H, W), direct.plan(composed, composed_valid, H, W))
+        assert chained(frames).shape == direct(frames).shape
+        with pytest.raises(ValueError, match="lag_motion"):
+            StabilizerModule(tiny_estimator(), planner, "warp", lag_motion="both")
+
+    def test_chained_scripted_equals_eager(self):
+        module = build_stabilizer("translation-ewma", estimator=tiny_estimator(), window=3,
+                                  lag_motion="chained").eval()
+        frames = video()
+        with torch.jit.optimized_execution(False):
+            torch.testing.assert_close(script(module)(frames), module(frames), atol=1e-5, rtol=0.0)
 
     def test_describe(self):
         text = describe(tiny_module())

@@ -23,7 +23,7 @@ from typing import List, Optional
 from stn_stab.cli._command import run_reporting_errors
 from stn_stab.io.errors import VideoError
 from stn_stab.motion_input import MotionInput
-from stn_stab.system_names import DEFAULT_METHOD, FILTERS, METHODS
+from stn_stab.system_names import DEFAULT_LAG_MOTION, DEFAULT_METHOD, FILTERS, LAG_MOTIONS, METHODS
 
 MIN_SIZE = 32  # smaller frames carry too little detail for the 160x120 network
 TRANSFORMS_EXTENSIONS = (".json", ".csv")
@@ -49,6 +49,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--level", type=float, default=None,
                         help="filter level as in the thesis's Table 7.1 (cut-off in 1/100 Hz, sigma in frames, "
                              "Kalman R/Q ratio)")
+    parser.add_argument("--lag-motion", default=DEFAULT_LAG_MOTION, choices=LAG_MOTIONS,
+                        help="Ch. 5/6 systems (homography-ma*, translation-ewma*): 'direct' runs the network on every "
+                             "frame and each of the previous 20 (the thesis), 'chained' on consecutive frames only "
+                             f"and composes the rest, 20x less motion work ({DEFAULT_LAG_MOTION})")
     parser.add_argument("--crop", type=float, default=0.1, help="border crop ratio, both sides together (0.1)")
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1, ... (cpu)")
     parser.add_argument("--batch-size", type=int, default=8, help="frames decoded per batch (8)")

@@ -274,7 +274,8 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
         auto_filter = args.filter_name == "auto"
         module: StabilizerModule = build_stabilizer(args.method, None if auto_filter else args.filter_name,
                                                     args.level, fps=fps,
-                                                    estimator=estimator, crop_ratio=args.crop)
+                                                    estimator=estimator, crop_ratio=args.crop,
+                                                    lag_motion=args.lag_motion)
         out_h, out_w = module.output_size(info.height, info.width)
     except ValueError as err:
         raise StabilizeError(one_line(err)) from None

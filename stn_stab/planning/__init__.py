@@ -3,6 +3,7 @@
 from stn_stab.planning.camera_path import (
     PATH_MODELS,
     accumulate_path,
+    chain_lags,
     homographies_from_path,
     path_from_homographies,
 )
@@ -16,6 +17,7 @@ __all__ = [
     "MotionIntegrationPlanner",
     "PathSmoothingPlanner",
     "accumulate_path",
+    "chain_lags",
     "homographies_from_path",
     "path_from_homographies",
 ]

@@ -4,7 +4,7 @@ All homographies here are in pixel coordinates. ``first_homo_cur[t]`` maps frame
 accumulated global motion of thesis Eq. 2.1, :math:`X_{act}`).
 """
 
-from typing import List
+from typing import List, Tuple
 
 import torch
 from torch import Tensor
@@ -32,6 +32,48 @@ def accumulate_path(prev_homo_cur: Tensor) -> Tensor:
         acc = acc / acc[2, 2]
         out.append(acc)
     return torch.stack(out, dim=0)
+
+
+def chain_lags(prev_homo_cur: Tensor, lags: List[int]) -> Tuple[Tensor, Tensor]:
+    """The motion to the frames ``lags`` before each frame, composed from frame-to-frame motion.
+
+    Lag ``k`` at frame ``t`` is lag ``k - 1`` at frame ``t - 1`` followed by lag 1 at frame ``t``:
+    ``(t-k)_homo_t = (t-k)_homo_(t-1) @ (t-1)_homo_t``. This is the quantity the thesis's Ch. 5/6 systems
+    estimate pair by pair (the network on frames ``t`` and ``t - k``), from one estimate per frame.
+
+    Args:
+        prev_homo_cur: ``(T, 3, 3)`` pixel homographies, element ``t`` maps frame ``t`` to frame ``t - 1``
+            (the lag-1 column of ``past_homo_cur``; element 0 is not used).
+        lags: positive lags, e.g. ``1..20``.
+
+    Returns:
+        ``past_homo_cur`` ``(T, L, 3, 3)``: element ``[t, i]`` maps frame ``t`` to frame ``t - lags[i]``,
+        normalised so that ``h33 = 1`` (identity where that frame does not exist), and the validity mask
+        ``(T, L)`` (``t >= lags[i]``), as :meth:`~stn_stab.motion.estimator.MotionEstimator.lagged` gives them.
+
+    Raises:
+        ValueError: no frames, or a lag that is not positive.
+    """
+    num = prev_homo_cur.shape[0]
+    if prev_homo_cur.dim() != 3 or num == 0 or prev_homo_cur.shape[1] != 3 or prev_homo_cur.shape[2] != 3:
+        raise ValueError(f"prev_homo_cur must be (T, 3, 3) with T > 0, got {list(prev_homo_cur.shape)}")
+    if len(lags) == 0 or min(lags) < 1:
+        raise ValueError(f"lags must be a non-empty list of positive integers, got {lags}")
+    eye = torch.eye(3, dtype=prev_homo_cur.dtype, device=prev_homo_cur.device)
+    frame_index = torch.arange(num, device=prev_homo_cur.device)
+    # by_lag[k]: lag k at every frame (meaningful where t >= k)
+    by_lag: List[Tensor] = [eye.expand(num, 3, 3)]
+    for _ in range(max(lags)):
+        previous = torch.cat([eye.unsqueeze(0), by_lag[-1][:-1]], dim=0)  # lag k - 1 at frame t - 1
+        current = previous @ prev_homo_cur
+        by_lag.append(current / current[:, 2:3, 2:3])
+    columns: List[Tensor] = []
+    masks: List[Tensor] = []
+    for lag in lags:
+        exists = frame_index >= lag
+        columns.append(torch.where(exists[:, None, None], by_lag[lag], eye.expand(num, 3, 3)))
+        masks.append(exists)
+    return torch.stack(columns, dim=1), torch.stack(masks, dim=1)
 
 
 def _centre_matrices(height: int, width: int, like: Tensor) -> List[Tensor]:

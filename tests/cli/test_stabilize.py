@@ -207,6 +207,21 @@ class TestFormats:
         frames = decode_rgb(output)
         assert frames.shape == (plain_mp4.num_frames, 58, 78, 3)  # 96 - 2 * 9 = 78 -> even; 72 - 2 * 7 = 58
 
+    @pytest.mark.parametrize("method", ["translation-ewma", "homography-ma-dual"])
+    def test_chained_lag_motion(self, method, plain_mp4, tmp_path, helpers):
+        corrections = {}
+        for lag_motion in ("direct", "chained"):
+            output, table = str(tmp_path / f"{lag_motion}.mp4"), str(tmp_path / f"{lag_motion}.json")
+            result = helpers.run_stabilize(plain_mp4.path, output, "--method", method, "--lag-motion", lag_motion,
+                                           "--transforms", table)
+            assert result.code == 0, result.err
+            assert decode_rgb(output).shape[0] == plain_mp4.num_frames
+            with open(table) as fh:
+                corrections[lag_motion] = np.array([f["correction"] for f in json.load(fh)["frames"]])
+        # composed lags are not the network's direct estimates: the plans differ, by little
+        difference = np.abs(corrections["direct"] - corrections["chained"])
+        assert difference.max() > 1e-4 and difference[:, [2, 5]].max() < 5.0  # translation column, px
+
     def test_filter_and_level(self, plain_mp4, tmp_path, helpers):
         result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--method", "similarity-filter",
                                        "--filter", "kalman", "--level", "5")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from stn_stab.planning.camera_path import accumulate_path, homographies_from_path, path_from_homographies
+from stn_stab.planning.camera_path import accumulate_path, chain_lags, homographies_from_path, path_from_homographies
 
 HEIGHT, WIDTH = 48, 64       # not square: catches mixed-up x / y normalisations
 
@@ -75,6 +75,54 @@ class TestAccumulatePath:
     def test_scripted_equals_eager(self):
         prev_homo_cur = random_homographies(5)
         torch.testing.assert_close(_script(accumulate_path)(prev_homo_cur), accumulate_path(prev_homo_cur))
+
+
+class TestChainLags:
+    @staticmethod
+    def lag_one_column(num: int, seed: int = 0) -> torch.Tensor:
+        # element t maps frame t to frame t - 1; element 0 is unused (made non-identity to prove it)
+        return random_homographies(num, seed=seed)
+
+    def test_equals_the_motion_between_the_frames(self):
+        prev_homo_cur = self.lag_one_column(25)
+        first_homo_cur = accumulate_path(prev_homo_cur[1:])  # frame t -> frame 0
+        past_homo_cur, valid = chain_lags(prev_homo_cur, [1, 4, 20])
+        assert past_homo_cur.shape == (25, 3, 3, 3) and valid.shape == (25, 3)
+        for t in range(25):
+            for i, lag in enumerate([1, 4, 20]):
+                if t < lag:
+                    assert not valid[t, i] and torch.equal(past_homo_cur[t, i], torch.eye(3, dtype=torch.float64))
+                    continue
+                expected = torch.linalg.inv(first_homo_cur[t - lag]) @ first_homo_cur[t]
+                torch.testing.assert_close(past_homo_cur[t, i], expected / expected[2, 2], atol=1e-10, rtol=0.0)
+                assert valid[t, i]
+
+    def test_lag_one_is_the_input(self):
+        prev_homo_cur = self.lag_one_column(6, seed=2)
+        prev_homo_cur = prev_homo_cur / prev_homo_cur[:, 2:3, 2:3]
+        past_homo_cur, valid = chain_lags(prev_homo_cur, [1])
+        torch.testing.assert_close(past_homo_cur[1:, 0], prev_homo_cur[1:])
+        assert valid[:, 0].tolist() == [False] + [True] * 5
+
+    def test_errors(self):
+        with pytest.raises(ValueError, match="T, 3, 3"):
+            chain_lags(torch.zeros(0, 3, 3), [1])
+        with pytest.raises(ValueError, match="lags"):
+            chain_lags(torch.eye(3).repeat(4, 1, 1), [0, 1])
+        with pytest.raises(ValueError, match="lags"):
+            chain_lags(torch.eye(3).repeat(4, 1, 1), [])
+
+    def test_gradcheck(self):
+        prev_homo_cur = self.lag_one_column(5).requires_grad_(True)
+        assert torch.autograd.gradcheck(lambda h: chain_lags(h, [1, 2, 3])[0], (prev_homo_cur,), eps=1e-6,
+                                        atol=1e-6)
+
+    def test_scripted_equals_eager(self):
+        prev_homo_cur = self.lag_one_column(7)
+        scripted = _script(chain_lags)(prev_homo_cur, [2, 5])
+        eager = chain_lags(prev_homo_cur, [2, 5])
+        torch.testing.assert_close(scripted[0], eager[0])
+        assert torch.equal(scripted[1], eager[1])
 
 
 class TestPathParameterisation:

@@ -1,0 +1,55 @@
+"""Quality of the Ch. 5/6 systems with ``--lag-motion direct`` against ``chained``, on a dataset of shaky clips.
+
+Runs ``python -m stn_stab stabilize`` on every clip of a dataset made by ``stn-stab make-dataset`` (each folder
+with ``unstable.mp4`` and ``GT.mp4``) and scores the output with :func:`stn_stab.evaluation.scoring.score_video`
+(SSIM and feature displacement against the ground truth, as ``stn-stab evaluate`` does).
+
+    python bench/lag_motion_quality.py --dataset /tmp/stn_ds
+"""
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+from stn_stab.evaluation.runner import read_video
+from stn_stab.evaluation.scoring import score_video
+
+METHODS = ("translation-ewma", "homography-ma", "translation-ewma-dual", "homography-ma-dual")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", required=True, help="folder of clip folders (unstable.mp4, GT.mp4)")
+    parser.add_argument("--methods", nargs="+", default=list(METHODS))
+    args = parser.parse_args()
+    clips = sorted(d for d in os.listdir(args.dataset) if os.path.isfile(os.path.join(args.dataset, d, "GT.mp4")))
+    results = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        for clip in clips:
+            folder = os.path.join(args.dataset, clip)
+            ground_truth = read_video(os.path.join(folder, "GT.mp4"))
+            unstable = read_video(os.path.join(folder, "unstable.mp4"))
+            for method in args.methods:
+                for lag_motion in ("direct", "chained"):
+                    output = os.path.join(scratch, f"{clip}_{method}_{lag_motion}.mp4")
+                    start = time.perf_counter()
+                    subprocess.run([sys.executable, "-m", "stn_stab", "stabilize", os.path.join(folder, "unstable.mp4"),
+                                    "-o", output, "--method", method, "--lag-motion", lag_motion, "--quiet"],
+                                   check=True)
+                    wall = time.perf_counter() - start
+                    scores = score_video(read_video(output), ground_truth, unstable)
+                    results.setdefault((method, lag_motion), []).append((scores["ssim"], scores["dx"], scores["dy"],
+                                                                         wall))
+                    print(f"{clip} {method} {lag_motion}: SSIM {scores['ssim']:.4f} D_f(x) {scores['dx']:.4f} "
+                          f"D_f(y) {scores['dy']:.4f} wall {wall:.1f} s", flush=True)
+    print("\n| system | lag motion | SSIM | D_f(x) | D_f(y) | wall (s) |\n|:---|:---|---:|---:|---:|---:|")
+    for (method, lag_motion), rows in results.items():
+        means = [sum(row[i] for row in rows) / len(rows) for i in range(4)]
+        print(f"| {method} | {lag_motion} | {means[0]:.3f} | {means[1]:.4f} | {means[2]:.4f} | {means[3]:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
