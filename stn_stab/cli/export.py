@@ -18,6 +18,7 @@ import torch
 
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.stabilizer import StabilizerModule
+from stn_stab.system_names import DEFAULT_LAG_MOTION, LAG_MOTIONS
 from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer, uses_full_frame
 
 
@@ -29,6 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--level", type=float, default=None)
     parser.add_argument("--fps", type=float, default=30.0, help="frame rate the filter cut-offs assume (30)")
     parser.add_argument("--crop", type=float, default=0.1)
+    parser.add_argument("--lag-motion", default=DEFAULT_LAG_MOTION, choices=LAG_MOTIONS,
+                        help=f"Ch. 5/6 systems: as for `stabilize` ({DEFAULT_LAG_MOTION})")
     parser.add_argument("--refine", type=int, default=0, help="network refinement steps (0, as `stabilize`)")
     parser.add_argument("--weights", default=None)
     parser.add_argument("--frames", type=int, default=60, help=".pt2 only: clip length T it accepts (60)")
@@ -37,9 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def export_scripted(path: str, method: str = DEFAULT_METHOD, filter_name: Optional[str] = None,
                     level: Optional[float] = None, fps: float = 30.0, crop_ratio: float = 0.1,
-                    refine_iterations: int = 0, weights: Optional[str] = None) -> torch.jit.ScriptModule:
+                    refine_iterations: int = 0, weights: Optional[str] = None,
+                    lag_motion: str = DEFAULT_LAG_MOTION) -> torch.jit.ScriptModule:
     """Script the named stabiliser and save it to ``path`` (atomically). Returns the scripted module."""
-    module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights)
+    module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion)
     scripted = torch.jit.script(module)
     tmp = path + ".tmp"
     scripted.save(tmp)
@@ -50,7 +54,7 @@ def export_scripted(path: str, method: str = DEFAULT_METHOD, filter_name: Option
 def export_program(path: str, num_frames: int, height: int, width: int, method: str = DEFAULT_METHOD,
                    filter_name: Optional[str] = None, level: Optional[float] = None, fps: float = 30.0,
                    crop_ratio: float = 0.1, refine_iterations: int = 0,
-                   weights: Optional[str] = None) -> torch.export.ExportedProgram:
+                   weights: Optional[str] = None, lag_motion: str = DEFAULT_LAG_MOTION) -> torch.export.ExportedProgram:
     """``torch.export`` the named stabiliser for clips ``(num_frames, 3, height, width)``; save it to ``path``.
 
     Returns:
@@ -60,7 +64,7 @@ def export_program(path: str, num_frames: int, height: int, width: int, method: 
         raise ValueError(f"--frames must be >= 2, got {num_frames}")
     if height < 2 or width < 2:
         raise ValueError(f"--size must be at least 2x2, got {width}x{height}")
-    module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights)
+    module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion)
     example = torch.rand(num_frames, 3, height, width, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
         program = torch.export.export(module, (example,), strict=False)
@@ -71,13 +75,14 @@ def export_program(path: str, num_frames: int, height: int, width: int, method: 
 
 
 def _build(path: str, method: str, filter_name: Optional[str], level: Optional[float], fps: float,
-           crop_ratio: float, refine_iterations: int, weights: Optional[str]) -> StabilizerModule:
+           crop_ratio: float, refine_iterations: int, weights: Optional[str], lag_motion: str) -> StabilizerModule:
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):  # before the weights are loaded and the graph compiled
         raise FileNotFoundError(f"output folder does not exist: {folder}")
     estimator = MotionEstimator.pretrained(refine_iterations=refine_iterations, weights=weights,
                                            full_frame=uses_full_frame(method))
-    module = build_stabilizer(method, filter_name, level, fps=fps, estimator=estimator, crop_ratio=crop_ratio)
+    module = build_stabilizer(method, filter_name, level, fps=fps, estimator=estimator, crop_ratio=crop_ratio,
+                              lag_motion=lag_motion)
     return module.eval()
 
 
@@ -90,7 +95,8 @@ def parse_size(text: str) -> Tuple[int, int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    options = (args.method, args.filter_name, args.level, args.fps, args.crop, args.refine, args.weights)
+    options = (args.method, args.filter_name, args.level, args.fps, args.crop, args.refine, args.weights,
+               args.lag_motion)
     try:
         if args.output.lower().endswith(".pt2"):
             height, width = parse_size(args.size)

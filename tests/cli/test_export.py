@@ -165,6 +165,19 @@ class TestExportCommand:
         with torch.no_grad(), torch.jit.optimized_execution(False):
             torch.testing.assert_close(loaded(video), module(video), atol=1e-5, rtol=0.0)
 
+    def test_cli_chained_lag_motion(self, tmp_path):
+        path = str(tmp_path / "ewma.pt")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            assert main(["export", "-o", path, "--method", "translation-ewma", "--lag-motion", "chained"]) == 0
+            loaded = torch.jit.load(path)
+        assert loaded.lag_motion == "chained"
+        video = clip(4)
+        module = build_stabilizer("translation-ewma", estimator=MotionEstimator.pretrained(full_frame=False),
+                                  lag_motion="chained").eval()
+        with torch.no_grad(), torch.jit.optimized_execution(False):
+            torch.testing.assert_close(loaded(video), module(video), atol=1e-4, rtol=0.0)
+
     def test_cli_program(self, tmp_path, capsys):
         path = str(tmp_path / "stabilizer.pt2")
         assert main(["export", "-o", path, "--frames", "5", "--size", "80x60"]) == 0
