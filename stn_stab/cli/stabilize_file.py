@@ -297,7 +297,7 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
     with motion_input, _progress(info.num_frames, "1/2 motion", show) as bar:
         shrink = decoder.config.shrink
         reader = VideoReader(args.input, device=device, batch_size=args.batch_size, pixel_format="luma",
-                             shrink=shrink, decode_threads=decoder.config.decode_threads)
+                             shrink=shrink, decode_threads=decoder.config.decode_threads, info=info)
         batches = _cores_after_decoding(reader.batches_from(motion_input.frames), motion_input, device)
         motion = estimate_stream(_frames_of(batches, pts), estimator, module.lags(), on_batch=bar.update,
                                  shrink=shrink)
@@ -350,13 +350,13 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
             if planar:
                 # the decoded YUV planes are moved as they are and encoded as they are: no colour conversions
                 reader = VideoReader(args.input, batch_size=args.batch_size, dtype=torch.uint8,
-                                     pixel_format="yuv420p")
+                                     pixel_format="yuv420p", info=info)
             else:
                 # whole-pixel shifts (and, on the CPU, OpenCV's warp) work on uint8: no float copies of the frames
                 dtype = torch.uint8 if module.synthesis == "translate" or device.type == "cpu" else torch.float32
                 # a float warp batch holds frames, sampling grid and output at once: half the batch bounds memory
                 render_batch = args.batch_size if dtype == torch.uint8 else max(1, args.batch_size // 2)
-                reader = VideoReader(args.input, device=device, batch_size=render_batch, dtype=dtype)
+                reader = VideoReader(args.input, device=device, batch_size=render_batch, dtype=dtype, info=info)
             color = planar_color(info) if planar else None
             with VideoWriter(args.output, fps=info.fps_fraction if fps == info.fps else fps, width=out_w,
                              height=out_h, crf=args.crf, time_base=info.time_base, rotation=info.rotation or None,

@@ -41,7 +41,8 @@ class DecoderConfig(NamedTuple):
     max_frames: Optional[int]
 
 
-def _check_int(name: str, value: object, minimum: int) -> int:
+def check_int(name: str, value: object, minimum: int) -> int:
+    """``value`` as an int, if it is one (not a bool) and at least ``minimum``; else TypeError / ValueError."""
     if not isinstance(value, numbers.Integral) or isinstance(value, bool):
         raise TypeError(f"{name} must be an int, got {type(value).__name__}")
     if value < minimum:
@@ -76,12 +77,12 @@ class FrameDecoder:
                  max_frames: Optional[int] = None, info: Optional[VideoInfo] = None) -> None:
         if pixel_format not in PIXEL_FORMATS:
             raise ValueError(f"pixel_format must be one of {', '.join(PIXEL_FORMATS)}, got {pixel_format!r}")
-        shrink = _check_int("shrink", shrink, 1)
+        shrink = check_int("shrink", shrink, 1)
         if shrink > 1 and pixel_format not in ("gray", "luma"):
             raise ValueError(f"shrink works on 'gray' or 'luma' frames, not {pixel_format!r}")
-        decode_threads = _check_int("decode_threads", decode_threads, 0)
+        decode_threads = check_int("decode_threads", decode_threads, 0)
         if max_frames is not None:
-            max_frames = _check_int("max_frames", max_frames, 1)
+            max_frames = check_int("max_frames", max_frames, 1)
         self.config = DecoderConfig(os.fspath(path), pixel_format, shrink, decode_threads, max_frames)
         self.info = info if info is not None else probe_video(self.config.path, min_frames=0)
         if pixel_format == "yuv420p" and (self.info.width % 2 or self.info.height % 2):

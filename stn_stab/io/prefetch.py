@@ -84,6 +84,4 @@ def prefetch(items: Iterable[T], depth: int = 2) -> Iterator[T]:
     As :class:`Prefetcher`, but the thread starts only when the iteration does; closing the generator early
     stops the producer.
     """
-    if depth < 1:
-        raise ValueError(f"depth must be >= 1, got {depth}")
     yield from Prefetcher(items, depth)

@@ -18,7 +18,7 @@ import torch
 
 from stn_stab.io.atomic import AtomicOutputFile
 from stn_stab.io.audio import AudioPassthrough
-from stn_stab.io.decoding import PIXEL_FORMATS, FrameDecoder
+from stn_stab.io.decoding import PIXEL_FORMATS, FrameDecoder, check_int
 from stn_stab.io.paths import check_output_path, check_output_target
 from stn_stab.io.probe import (
     ColorTags,
@@ -50,14 +50,6 @@ class FrameBatch(NamedTuple):
     frames: torch.Tensor
     pts: List[int]
     index: int
-
-
-def _check_positive_int(name: str, value: object) -> int:
-    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-    if value < 1:
-        raise ValueError(f"{name} must be >= 1, got {value}")
-    return int(value)
 
 
 class VideoReader:
@@ -94,6 +86,7 @@ class VideoReader:
         decode_threads: FFmpeg decoding threads; 0 (default) lets FFmpeg choose (one per core). 1 decodes
             on the calling thread only: for a reader that runs in its own thread beside other work (the
             CLI's motion pass), where FFmpeg's extra threads would only compete for the same cores.
+        info: the file's :class:`VideoInfo` when it was probed already (else it is probed here).
 
     Attributes:
         info: the :class:`VideoInfo` of the file (probed on construction, so bad files fail early).
@@ -119,22 +112,43 @@ class VideoReader:
         pixel_format: str = "rgb24",
         shrink: int = 1,
         decode_threads: int = 0,
+        info: Optional[VideoInfo] = None,
     ) -> None:
-        self.batch_size = _check_positive_int("batch_size", batch_size)
+        self.batch_size = check_int("batch_size", batch_size, 1)
         if not isinstance(dtype, torch.dtype) or not (dtype.is_floating_point or dtype == torch.uint8):
             raise TypeError(f"dtype must be a floating torch.dtype or torch.uint8, got {dtype}")
         if pixel_format == "yuv420p" and dtype != torch.uint8:
             raise ValueError("pixel_format 'yuv420p' gives packed uint8 planes: use dtype=torch.uint8")
-        self.decoder = FrameDecoder(path, pixel_format, shrink, decode_threads, max_frames)
-        self.pixel_format = pixel_format
-        self.shrink = self.decoder.config.shrink
-        self.max_frames = self.decoder.config.max_frames
+        self.decoder = FrameDecoder(path, pixel_format, shrink, decode_threads, max_frames, info)
         self.channels = 3 if pixel_format == "rgb24" else 1
-        self.path = self.decoder.config.path
         self.device = torch.device(device)
         self.dtype = dtype
-        self.info = self.decoder.info
-        self.time_base: Fraction = self.info.time_base
+
+    @property
+    def path(self) -> str:
+        return self.decoder.config.path
+
+    @property
+    def pixel_format(self) -> str:
+        return self.decoder.config.pixel_format
+
+    @property
+    def shrink(self) -> int:
+        return self.decoder.config.shrink
+
+    @property
+    def max_frames(self) -> Optional[int]:
+        return self.decoder.config.max_frames
+
+    @property
+    def info(self) -> VideoInfo:
+        """The file's :class:`VideoInfo`."""
+        return self.decoder.info
+
+    @property
+    def time_base(self) -> Fraction:
+        """Unit of the yielded ``pts``, ``info.time_base``."""
+        return self.info.time_base
 
     @property
     def output_size(self) -> Tuple[int, int]:
@@ -276,8 +290,8 @@ class VideoWriter:
     ) -> None:
         self.path = os.fspath(path)
         self.fps = _to_fraction("fps", fps)
-        self.width = _check_positive_int("width", width)
-        self.height = _check_positive_int("height", height)
+        self.width = check_int("width", width, 1)
+        self.height = check_int("height", height, 1)
         if time_base is not None:
             if isinstance(time_base, (bool, float)) or not isinstance(time_base, (int, Fraction)):
                 raise TypeError(f"time_base must be a Fraction, got {type(time_base).__name__}")

@@ -5,6 +5,14 @@ import pytest
 from stn_stab.io.prefetch import Prefetcher, prefetch
 
 
+def counting_to_1000(closed: threading.Event):
+    """0..999, setting ``closed`` when the generator is closed or done."""
+    try:
+        yield from range(1000)
+    finally:
+        closed.set()
+
+
 class TestPrefetch:
     def test_order_and_completeness(self):
         assert list(prefetch(range(50), depth=3)) == list(range(50))
@@ -34,14 +42,8 @@ class TestPrefetch:
 
     def test_early_stop_closes_the_source(self):
         closed = threading.Event()
-
-        def source():
-            try:
-                yield from range(1000)
-            finally:
-                closed.set()
-
-        for item in prefetch(source(), depth=2):
+        source = counting_to_1000(closed)
+        for item in prefetch(source, depth=2):
             if item == 3:
                 break
         assert closed.wait(5.0)
@@ -72,14 +74,8 @@ class TestPrefetcher:
 
     def test_close_without_iterating_stops_and_closes_the_source(self):
         closed = threading.Event()
-
-        def source():
-            try:
-                yield from range(1000)
-            finally:
-                closed.set()
-
-        ahead = Prefetcher(source(), depth=2)  # fills its buffer, then waits
+        source = counting_to_1000(closed)
+        ahead = Prefetcher(source, depth=2)  # fills its buffer, then waits
         ahead.close()
         assert closed.wait(5.0)
         assert not ahead._thread.is_alive()
