@@ -32,7 +32,7 @@ from typing import List, Optional, Tuple
 import torch
 from torch import Tensor, nn
 
-from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies
+from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies, usable_homographies
 from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathSmoothingPlanner
 from stn_stab.smoothing import EWMA, Butterworth, DualEWMA, DualMovingAverage, Kalman, MovingAverage
 from stn_stab.stabilizer import StabilizerModule
@@ -82,7 +82,8 @@ class OnlineStabilizer(nn.Module):
     """Stabilise a live stream frame by frame with a causal :class:`~stn_stab.stabilizer.StabilizerModule`.
 
     ``push(frame)`` returns the stabilised current frame with no look-ahead. State: the network inputs
-    (``(1, 120, 160)`` each) of the last ``max(lags)`` frames and the motion rows ``past_homo_cur``
+    (``(1, 120, 160)`` each) of the last ``max(lags)`` frames (``keyframe_interval`` for lag 1 against
+    keyframes, as offline) and the motion rows ``past_homo_cur``
     ``(L, 3, 3)`` with validity ``(L,)`` of the last ``history`` frames; nothing else grows. Per frame it
     runs the network on at most ``len(lags)`` pairs, plans over at most ``history`` rows and renders one
     frame. Non-finite or degenerate estimates are replaced by the identity and counted in
@@ -118,7 +119,10 @@ class OnlineStabilizer(nn.Module):
         self.module = module
         self.history = history
         self._lags = lags
-        self._max_lag = max(lags)
+        # lag 1 alone is estimated against keyframes when the estimator says so (stn_stab.motion.keyframes)
+        self._interval = module.estimator.keyframe_interval if lags == [1] else 1
+        self._max_lag = max(max(lags), self._interval)
+        self._key_homo_prev = torch.eye(3, dtype=torch.float64)   # the previous frame's motion to its keyframe
         self._prepared: List[Tensor] = []     # network inputs of frames t - max_lag .. t - 1
         self._motion: List[Tensor] = []       # past_homo_cur rows (L, 3, 3) of the window's frames
         self._valid: List[Tensor] = []        # validity rows (L,)
@@ -136,7 +140,7 @@ class OnlineStabilizer(nn.Module):
         self.num_replaced = 0
 
     def buffer_lengths(self) -> Tuple[int, int]:
-        """``(network inputs kept, motion rows kept)``: at most ``(max(lags), history)``."""
+        """``(network inputs kept, motion rows kept)``: at most ``(max(max(lags), keyframe interval), history)``."""
         return len(self._prepared), len(self._motion)
 
     def _check_frame(self, frame: Tensor) -> None:
@@ -152,7 +156,29 @@ class OnlineStabilizer(nn.Module):
         if self._size is not None and size != self._size:
             raise ValueError(f"frame size changed from {self._size} to {size}; call reset() for a new stream")
 
+    def _keyframe_row(self, prepared: Tensor, height: int, width: int, like: Tensor) -> Tuple[Tensor, Tensor]:
+        # lag-1 motion estimated against the keyframe, as MotionEstimator.lagged does offline
+        estimator: MotionEstimator = self.module.estimator
+        eye = torch.eye(3, dtype=torch.float64, device=like.device)
+        if not self._prepared:
+            self._key_homo_prev = eye
+            return eye.to(like.dtype).unsqueeze(0), torch.zeros(1, dtype=torch.bool, device=like.device)
+        lag = (self.num_frames - 1) % self._interval + 1
+        homo = estimator.to_pixels(estimator.estimate_pairs(self._prepared[-lag], prepared), height, width)
+        previous = eye if lag == 1 else self._key_homo_prev
+        if bool(usable_homographies(homo)[0]):
+            key_homo_cur = homo[0].double()
+        else:  # no motion from the previous frame, as estimate_stream does
+            self.num_replaced += 1
+            key_homo_cur = previous
+        self._key_homo_prev = key_homo_cur
+        row = torch.linalg.solve(previous, key_homo_cur)
+        row = (row / row[2, 2]).to(like.dtype)
+        return row.unsqueeze(0), torch.ones(1, dtype=torch.bool, device=like.device)
+
     def _motion_row(self, prepared: Tensor, height: int, width: int, like: Tensor) -> Tuple[Tensor, Tensor]:
+        if self._interval > 1:
+            return self._keyframe_row(prepared, height, width, like)
         estimator: MotionEstimator = self.module.estimator
         eye = torch.eye(3, dtype=like.dtype, device=like.device)
         row = eye.expand(len(self._lags), 3, 3).clone()

@@ -11,7 +11,8 @@ from torch import Tensor
 
 from stn_stab.geometry import axis_affine
 from stn_stab.io.memory import release_free_memory
-from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies
+from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies, usable_homographies
+from stn_stab.motion.keyframes import consecutive_from_keyframes
 from stn_stab.stabilizer import StabilizerModule, crop_offset
 from stn_stab.synthesis.opencv_warp import warp_perspective_uint8
 from stn_stab.synthesis.yuv420_render import render_i420
@@ -58,10 +59,13 @@ def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags:
     Returns:
         The motion, as :meth:`MotionEstimator.lagged` would give on the whole video (on the shrunk frames).
     """
-    max_lag = max(lags)
+    # lag 1 alone is estimated against keyframes when the estimator says so (stn_stab.motion.keyframes)
+    interval = estimator.keyframe_interval if len(lags) == 1 and lags[0] == 1 else 1
+    max_lag = max(max(lags), interval)
     history: Optional[Tensor] = None        # prepared frames t - max_lag .. t - 1
     rows: List[Tensor] = []
     valid_rows: List[Tensor] = []
+    usable_rows: List[Tensor] = []
     replaced = 0
     seen = 0
     height = width = -1
@@ -81,7 +85,8 @@ def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags:
         ref_idx: List[int] = []
         slots: List[Tuple[int, int]] = []
         for j in range(num):
-            for k, lag in enumerate(lags):
+            frame_lags = lags if interval == 1 else [(seen + j - 1) % interval + 1]
+            for k, lag in enumerate(frame_lags):
                 if seen + j - lag >= 0:
                     cur_idx.append(offset + j)
                     ref_idx.append(offset + j - lag)
@@ -89,12 +94,18 @@ def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags:
         if slots:
             homo = estimator.estimate_pairs(window[ref_idx], window[cur_idx])
             homo = shrunk_to_frame_pixels(estimator.to_pixels(homo, height, width), shrink)
+            usable = usable_homographies(homo)
             homo, bad = sanitize_homographies(homo)
             replaced += bad
             rows_j = torch.tensor([s[0] for s in slots], device=frames.device)
             cols_k = torch.tensor([s[1] for s in slots], device=frames.device)
             batch_homo[rows_j, cols_k] = homo.to(frames.dtype)
             batch_valid[rows_j, cols_k] = True
+            batch_usable = batch_valid.clone()
+            batch_usable[rows_j, cols_k] = usable
+            usable_rows.append(batch_usable[:, 0])
+        else:
+            usable_rows.append(batch_valid[:, 0])
         rows.append(batch_homo)
         valid_rows.append(batch_valid)
         history = window[-max_lag:]
@@ -105,7 +116,12 @@ def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags:
             on_batch(num)
     if not rows:
         raise ValueError("the stream held no frames")
-    return StreamedMotion(torch.cat(rows, dim=0), torch.cat(valid_rows, dim=0), replaced)
+    past_homo_cur = torch.cat(rows, dim=0)
+    if interval > 1:
+        key_homo_cur = past_homo_cur[:, 0].double()  # composed in double: the path is the product of these
+        prev_homo_cur = consecutive_from_keyframes(key_homo_cur, interval, valid=torch.cat(usable_rows, dim=0))
+        past_homo_cur = prev_homo_cur.to(past_homo_cur.dtype).unsqueeze(1)
+    return StreamedMotion(past_homo_cur, torch.cat(valid_rows, dim=0), replaced)
 
 
 def _render_warp_uint8(frames: Tensor, stable_homo_cur: Tensor, crop_ratio: float) -> Tensor:

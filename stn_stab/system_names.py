@@ -22,3 +22,6 @@ DEFAULT_METHOD = "homography-filter"
 #: how the Ch. 5/6 systems get the motion to the previous n frames (see build_stabilizer)
 LAG_MOTIONS: List[str] = ["direct", "chained"]
 DEFAULT_LAG_MOTION = "direct"
+#: frames between the keyframes that lag-1 motion is estimated against (1: frame to frame; see
+#: stn_stab.motion.keyframes and docs/benchmarks.md, "Keyframe-anchored motion")
+DEFAULT_KEYFRAME_INTERVAL = 10

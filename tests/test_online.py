@@ -31,7 +31,15 @@ CAUSAL_SYSTEMS = {
     "lag-average-clamped": lambda: build_stabilizer("homography-ma", estimator=tiny_estimator(), window=3),
     "translation-ewma": lambda: build_stabilizer("translation-ewma-dual", estimator=tiny_estimator(), window=4),
     "mvi": lambda: build_stabilizer("translation-mvi", estimator=tiny_estimator(), damping=0.8),
+    "keyframes": lambda: StabilizerModule(keyframe_estimator(3),
+                                          PathSmoothingPlanner(EWMA(0.3), "similarity", detrend=False)),
 }
+
+
+def keyframe_estimator(interval: int) -> MotionEstimator:
+    est = tiny_estimator()
+    est.keyframe_interval = interval
+    return est
 
 
 def offline(module: StabilizerModule, frames: Tensor) -> Tensor:
@@ -86,6 +94,29 @@ class TestOnlineStabilizer:
             assert prepared == min(t + 1, 3) and rows == min(t + 1, 5)
             assert estimator.pairs - before == min(t, 3)       # only the lags' pairs, once each
         assert planner.plan_lengths == [min(t + 1, 5) for t in range(12)]
+
+    def test_keyframes_bounded_state_and_work(self):
+        estimator = CountingEstimator()
+        estimator.keyframe_interval = 4
+        online = OnlineStabilizer(StabilizerModule(estimator, PathSmoothingPlanner(EWMA(0.3), "translation", False),
+                                                   "translate"), history=6)
+        frames = video(12)
+        for t in range(12):
+            before = estimator.pairs
+            online.push(frames[t])
+            assert online.buffer_lengths() == (min(t + 1, 4), min(t + 1, 6))
+            assert estimator.pairs - before == min(t, 1)        # one pair per frame: against its keyframe
+
+    def test_keyframes_replace_unusable_estimates(self):
+        class NanEstimator(CountingEstimator):
+            def estimate_pairs(self, ref_prepared, cur_prepared):
+                return torch.full((ref_prepared.shape[0], 3, 3), float("nan"))
+        estimator = NanEstimator()
+        estimator.keyframe_interval = 3
+        online = OnlineStabilizer(StabilizerModule(estimator, PathSmoothingPlanner(EWMA(0.3), "translation", False),
+                                                   "translate"), history=6)
+        outs = [online.push(frame) for frame in video(5)]
+        assert online.num_replaced == 4 and all(torch.isfinite(out).all() for out in outs)
 
     @pytest.mark.parametrize("name", list(CAUSAL_SYSTEMS))
     def test_equals_offline_within_history(self, name):

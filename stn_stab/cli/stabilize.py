@@ -23,7 +23,14 @@ from typing import List, Optional
 from stn_stab.cli._command import run_reporting_errors
 from stn_stab.io.errors import VideoError
 from stn_stab.motion_input import MotionInput
-from stn_stab.system_names import DEFAULT_LAG_MOTION, DEFAULT_METHOD, FILTERS, LAG_MOTIONS, METHODS
+from stn_stab.system_names import (
+    DEFAULT_KEYFRAME_INTERVAL,
+    DEFAULT_LAG_MOTION,
+    DEFAULT_METHOD,
+    FILTERS,
+    LAG_MOTIONS,
+    METHODS,
+)
 
 MIN_SIZE = 32  # smaller frames carry too little detail for the 160x120 network
 TRANSFORMS_EXTENSIONS = (".json", ".csv")
@@ -61,6 +68,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--full-frame", default="auto", choices=["auto", "on", "off"],
                         help="refine the motion on the whole frame, towards the dominant (background) motion; "
                              "auto: on for the warp systems, off for the translation ones (3.5x faster)")
+    parser.add_argument("--keyframe-interval", type=int, default=DEFAULT_KEYFRAME_INTERVAL,
+                        help="estimate each frame's motion against a keyframe every K frames, not against the "
+                             "previous frame, so that errors do not add up along the path; 1: frame to frame "
+                             f"({DEFAULT_KEYFRAME_INTERVAL})")
     parser.add_argument("--crf", type=int, default=18, help="H.264 quality, 0-51, lower is better (18)")
     parser.add_argument("--transforms", default=None, help="write per-frame transforms to this .json or .csv")
     parser.add_argument("--plot", default=None, help="write a camera-path plot (raw vs smoothed) to this .png")
@@ -76,6 +87,8 @@ def check_args(args: argparse.Namespace) -> None:
         raise StabilizeError(f"--batch-size must be >= 1, got {args.batch_size}")
     if args.refine < 0:
         raise StabilizeError(f"--refine must be >= 0, got {args.refine}")
+    if args.keyframe_interval < 1:
+        raise StabilizeError(f"--keyframe-interval must be >= 1, got {args.keyframe_interval}")
     if not 0.0 <= args.crop < 0.9:  # also rejects NaN
         raise StabilizeError(f"--crop must be in [0, 0.9), got {args.crop}")
     if args.level is not None and not (math.isfinite(args.level) and args.level > 0):

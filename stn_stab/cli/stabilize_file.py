@@ -75,7 +75,8 @@ def _load_estimator(args: argparse.Namespace) -> MotionEstimator:
     where = args.weights if args.weights is not None else "the shipped weights"
     try:
         full_frame = uses_full_frame(args.method) if args.full_frame == "auto" else args.full_frame == "on"
-        return MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights, full_frame=full_frame)
+        return MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights, full_frame=full_frame,
+                                          keyframe_interval=args.keyframe_interval)
     except (FileNotFoundError, ValueError) as err:  # no file, or another format
         raise StabilizeError(f"--weights: {one_line(err)}") from None
     except Exception as err:  # torch.load's unpickling errors, a different architecture...

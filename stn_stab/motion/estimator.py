@@ -7,6 +7,7 @@ import torch
 from torch import Tensor, nn
 
 from stn_stab.motion.checkpoint import load_localization
+from stn_stab.motion.keyframes import consecutive_from_keyframes, keyframe_lags
 from stn_stab.motion.full_frame import (
     crop_to_full_normalized,
     full_normalized_to_frame_pixels,
@@ -15,6 +16,17 @@ from stn_stab.motion.full_frame import (
 )
 from stn_stab.motion.localization import LocalizationNet, crop_normalized_to_frame_pixels, prepare_frames
 from stn_stab.motion.refine import dominant_motion_refine, lucas_kanade_refine
+from stn_stab.system_names import DEFAULT_KEYFRAME_INTERVAL
+
+
+def usable_homographies(homographies: Tensor) -> Tensor:
+    """Which homographies ``(..., 3, 3)`` are finite and not degenerate: a bool tensor of shape ``(...)``."""
+    flat = homographies.reshape(-1, 3, 3)
+    finite = torch.isfinite(flat).flatten(1).all(dim=1)
+    safe = torch.where(finite[:, None, None], flat, torch.zeros_like(flat))
+    det = torch.linalg.det(safe[:, :2, :2] / safe[:, 2:3, 2:3].clamp_min(1e-12))
+    good = finite & (det > 1e-3) & (det < 1e3)
+    return good.reshape(homographies.shape[:-2])
 
 
 def sanitize_homographies(homographies: Tensor) -> Tuple[Tensor, int]:
@@ -23,14 +35,10 @@ def sanitize_homographies(homographies: Tensor) -> Tuple[Tensor, int]:
     Returns:
         The cleaned homographies and how many were replaced (the CLI reports it in a warning).
     """
-    flat = homographies.reshape(-1, 3, 3)
-    finite = torch.isfinite(flat).flatten(1).all(dim=1)
-    safe = torch.where(finite[:, None, None], flat, torch.zeros_like(flat))
-    det = torch.linalg.det(safe[:, :2, :2] / safe[:, 2:3, 2:3].clamp_min(1e-12))
-    good = finite & (det > 1e-3) & (det < 1e3)
-    eye = torch.eye(3, dtype=flat.dtype, device=flat.device).expand_as(flat)
-    cleaned = torch.where(good[:, None, None], safe, eye)
-    return cleaned.reshape(homographies.shape), int((~good).sum())
+    good = usable_homographies(homographies)[..., None, None]
+    eye = torch.eye(3, dtype=homographies.dtype, device=homographies.device).expand_as(homographies)
+    cleaned = torch.where(good, torch.nan_to_num(homographies, nan=0.0, posinf=0.0, neginf=0.0), eye)
+    return cleaned, int((~good).sum())
 
 
 class MotionEstimator(nn.Module):
@@ -64,6 +72,10 @@ class MotionEstimator(nn.Module):
         lk_iterations: Gauss-Newton steps at 160x120.
         lk_coarse_iterations: Gauss-Newton steps at 80x60 before those.
         full_frame: refine on the whole frame towards the dominant motion (see above).
+        keyframe_interval: ``K``; frame-to-frame motion (:meth:`forward`, and :meth:`lagged` with ``lags=[1]``)
+            is estimated against keyframes ``0, K, 2K, ...`` and composed back
+            (:mod:`stn_stab.motion.keyframes`), so that estimation errors add up over keyframes only.
+            1: every frame against the previous one, as the thesis does. Other lags are always direct.
     """
 
     refine_iterations: int
@@ -71,12 +83,16 @@ class MotionEstimator(nn.Module):
     lk_iterations: int
     lk_coarse_iterations: int
     full_frame: bool
+    keyframe_interval: int
 
     def __init__(self, localization: LocalizationNet, refine_iterations: int = 0, batch_size: int = 16,
-                 lk_iterations: int = 1, lk_coarse_iterations: int = 3, full_frame: bool = False) -> None:
+                 lk_iterations: int = 1, lk_coarse_iterations: int = 3, full_frame: bool = False,
+                 keyframe_interval: int = 1) -> None:
         super().__init__()
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if keyframe_interval < 1:
+            raise ValueError(f"keyframe_interval must be >= 1, got {keyframe_interval}")
         if refine_iterations < 0 or lk_iterations < 0 or lk_coarse_iterations < 0:
             raise ValueError("iteration counts must be >= 0, got "
                              f"{refine_iterations}, {lk_iterations}, {lk_coarse_iterations}")
@@ -86,14 +102,15 @@ class MotionEstimator(nn.Module):
         self.lk_iterations = lk_iterations
         self.lk_coarse_iterations = lk_coarse_iterations
         self.full_frame = full_frame
+        self.keyframe_interval = keyframe_interval
 
     @classmethod
     def pretrained(cls, refine_iterations: int = 0, batch_size: int = 16, weights: Optional[str] = None,
                    lk_iterations: int = 1, lk_coarse_iterations: int = 3,
-                   full_frame: bool = False) -> "MotionEstimator":
-        """The estimator with the weights shipped inside the package (no download)."""
+                   full_frame: bool = False, keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL) -> "MotionEstimator":
+        """The estimator with the weights shipped inside the package (no download), keyframe-anchored by default."""
         return cls(load_localization(weights), refine_iterations, batch_size, lk_iterations, lk_coarse_iterations,
-                   full_frame)
+                   full_frame, keyframe_interval)
 
     def prepare(self, frames: Tensor) -> Tensor:
         """Prepared frames ``(T, 1, h, w)`` for frames ``(T, C, H, W)``; prepare once, pair many times.
@@ -154,6 +171,9 @@ class MotionEstimator(nn.Module):
             if lag < 1:
                 raise ValueError(f"lags must be a non-empty list of positive integers, got {lags}")
         prepared = self.prepare(frames)
+        if self.keyframe_interval > 1 and len(lags) == 1 and lags[0] == 1:
+            prev_homo_cur = self._keyframe_motion(prepared, height, width)
+            return prev_homo_cur.unsqueeze(1), (torch.arange(num, device=frames.device) >= 1).unsqueeze(1)
         # pairs are gathered by slicing, lag by lag: shapes then follow from T alone (no boolean-mask
         # indexing), which keeps the graph exportable with torch.export
         refs: List[Tensor] = []
@@ -182,8 +202,20 @@ class MotionEstimator(nn.Module):
         _check_frames(frames)
         height, width = frames.shape[-2], frames.shape[-1]
         prepared = self.prepare(frames)
+        if self.keyframe_interval > 1:
+            return self._keyframe_motion(prepared, height, width)[1:]
         homo = self.estimate_pairs(prepared[:-1], prepared[1:])
         return self.to_pixels(homo, height, width)
+
+    def _keyframe_motion(self, prepared: Tensor, height: int, width: int) -> Tensor:
+        """``prev_homo_cur`` ``(T, 3, 3)`` (identity first) estimated against keyframes."""
+        num = prepared.shape[0]
+        lags = keyframe_lags(num, self.keyframe_interval)
+        cur = torch.arange(1, num, device=prepared.device)
+        ref = cur - torch.tensor(lags[1:], dtype=torch.long, device=prepared.device)
+        homo = self.to_pixels(self.estimate_pairs(prepared[ref], prepared[cur]), height, width)
+        eye = torch.eye(3, dtype=homo.dtype, device=homo.device).unsqueeze(0)
+        return consecutive_from_keyframes(torch.cat([eye, homo], 0), self.keyframe_interval)
 
 
 def _check_frames(frames: Tensor) -> None:

@@ -222,6 +222,30 @@ class TestFormats:
         difference = np.abs(corrections["direct"] - corrections["chained"])
         assert difference.max() > 1e-4 and difference[:, [2, 5]].max() < 5.0  # translation column, px
 
+    def test_keyframe_interval(self, plain_mp4, tmp_path, helpers, monkeypatch):
+        pairs = []
+        original = MotionEstimator.estimate_pairs
+
+        def counting(self, ref_prepared, cur_prepared):
+            pairs.append(ref_prepared.shape[0])
+            return original(self, ref_prepared, cur_prepared)
+
+        monkeypatch.setattr(MotionEstimator, "estimate_pairs", counting)
+        corrections = {}
+        for interval in ("1", "3"):
+            pairs.clear()
+            output, table = str(tmp_path / f"{interval}.mp4"), str(tmp_path / f"{interval}.json")
+            result = helpers.run_stabilize(plain_mp4.path, output, "--keyframe-interval", interval,
+                                           "--transforms", table)
+            assert result.code == 0, result.err
+            assert decode_rgb(output).shape[0] == plain_mp4.num_frames
+            assert sum(pairs) == plain_mp4.num_frames - 1   # one pair per frame either way
+            with open(table) as fh:
+                corrections[interval] = np.array([f["correction"] for f in json.load(fh)["frames"]])
+        # against keyframes the pairs are others (frame 3 against frame 0, ...): the plans differ, by little
+        difference = np.abs(corrections["1"] - corrections["3"])
+        assert difference.max() > 1e-4 and difference[:, [2, 5]].max() < 5.0
+
     def test_filter_and_level(self, plain_mp4, tmp_path, helpers):
         result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--method", "similarity-filter",
                                        "--filter", "kalman", "--level", "5")
@@ -390,6 +414,7 @@ class TestBadArguments:
         (["--crop", "nan"], "--crop must be in [0, 0.9)"),
         (["--batch-size", "0"], "--batch-size must be >= 1"),
         (["--refine", "-1"], "--refine must be >= 0"),
+        (["--keyframe-interval", "0"], "--keyframe-interval must be >= 1"),
         (["--crf", "60"], "--crf must be in [0, 51]"),
         (["--level", "-3"], "--level must be a positive number"),
         (["--device", "nonsense"], "--device nonsense"),
