@@ -114,8 +114,10 @@ class OnlineStabilizer(nn.Module):
         lags = list(module.lags())
         if isinstance(history, bool) or not isinstance(history, int):
             raise TypeError(f"history must be an int, got {type(history).__name__}")
-        if history < max(2, max(lags)):
-            raise ValueError(f"history must be >= 2 and >= the planner's largest lag {max(lags)}, got {history}")
+        # the planner's lags, not the estimated ones: chained lags are composed from the window's rows
+        largest_lag = max(max(lags), max(list(module.planner.lags)))
+        if history < max(2, largest_lag):
+            raise ValueError(f"history must be >= 2 and >= the planner's largest lag {largest_lag}, got {history}")
         self.module = module
         self.history = history
         self._lags = lags

@@ -19,9 +19,11 @@ METHODS: Dict[str, str] = {
 FILTERS: List[str] = ["butterworth", "gaussian", "kalman", "fft", "moving_average", "ewma"]
 #: the system the CLI uses when no --method is given (chosen by measurement: docs/benchmarks.md)
 DEFAULT_METHOD = "homography-filter"
-#: how the Ch. 5/6 systems get the motion to the previous n frames (see build_stabilizer)
+#: how the Ch. 5/6 systems get the motion to the previous n frames (see build_stabilizer): "chained" composes
+#: the keyframe-anchored lag-1 motion, with the quality of "direct" (the thesis: the network on all n pairs) on
+#: our dataset (SSIM 0.535 / 0.536, 0.524 / 0.529) at 1/n of its motion work (docs/benchmarks.md)
 LAG_MOTIONS: List[str] = ["direct", "chained"]
-DEFAULT_LAG_MOTION = "direct"
+DEFAULT_LAG_MOTION = "chained"
 #: frames between the keyframes that lag-1 motion is estimated against (1: frame to frame; see
 #: stn_stab.motion.keyframes and docs/benchmarks.md, "Keyframe-anchored motion")
 DEFAULT_KEYFRAME_INTERVAL = 10

@@ -58,8 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "Kalman R/Q ratio)")
     parser.add_argument("--lag-motion", default=DEFAULT_LAG_MOTION, choices=LAG_MOTIONS,
                         help="Ch. 5/6 systems (homography-ma*, translation-ewma*): 'direct' runs the network on every "
-                             "frame and each of the previous 20 (the thesis), 'chained' on consecutive frames only "
-                             f"and composes the rest, 20x less motion work ({DEFAULT_LAG_MOTION})")
+                             "frame and each of the previous 20 (the thesis), 'chained' on one pair per frame (against "
+                             "its keyframe) and composes the rest: 20x less motion work, the same SSIM on our dataset "
+                             f"({DEFAULT_LAG_MOTION})")
     parser.add_argument("--crop", type=float, default=0.1, help="border crop ratio, both sides together (0.1)")
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1, ... (cpu)")
     parser.add_argument("--batch-size", type=int, default=8, help="frames decoded per batch (8)")

@@ -608,12 +608,15 @@ class TestNonFiniteMotion:
         assert error < 6.0
         assert np.abs(out - src[:, 3:69, 5:93]).mean() > 2 * error
 
-    def test_lagged_method(self, plain_mp4, tmp_path, helpers, monkeypatch):
-        # homography-ma estimates lags 1..20: 0 + 1 + ... + 9 = 45 pairs for 10 frames, all NaN here
+    @pytest.mark.parametrize("lag_motion, pairs", [("direct", 45), ("chained", 9)])
+    def test_lagged_method(self, lag_motion, pairs, plain_mp4, tmp_path, helpers, monkeypatch):
+        # homography-ma direct estimates lags 1..20: 0 + 1 + ... + 9 = 45 pairs for 10 frames, all NaN here;
+        # chained one pair per frame
         self.patch_nan(monkeypatch, lambda n: slice(None))
-        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--method", "homography-ma")
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--method", "homography-ma",
+                                       "--lag-motion", lag_motion)
         assert result.code == 0
-        assert len(result.err_lines) == 1 and "45 of 45 motion estimate(s)" in result.err_lines[0]
+        assert len(result.err_lines) == 1 and f"{pairs} of {pairs} motion estimate(s)" in result.err_lines[0]
 
 
 class TestHelpers:
