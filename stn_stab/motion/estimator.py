@@ -7,13 +7,13 @@ import torch
 from torch import Tensor, nn
 
 from stn_stab.motion.checkpoint import load_localization
-from stn_stab.motion.keyframes import consecutive_from_keyframes, keyframe_lags
 from stn_stab.motion.full_frame import (
     crop_to_full_normalized,
     full_normalized_to_frame_pixels,
     prepare_packed,
     unpack_prepared,
 )
+from stn_stab.motion.keyframes import consecutive_from_keyframes, keyframe_lags
 from stn_stab.motion.localization import LocalizationNet, crop_normalized_to_frame_pixels, prepare_frames
 from stn_stab.motion.refine import dominant_motion_refine, lucas_kanade_refine
 from stn_stab.system_names import DEFAULT_KEYFRAME_INTERVAL
