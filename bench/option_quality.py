@@ -5,8 +5,8 @@ with ``unstable.mp4`` and ``GT.mp4``), once per method and option value, and sco
 :func:`stn_stab.evaluation.scoring.score_video` (SSIM and feature displacement against the ground truth, as
 ``stn-stab evaluate`` does). For example:
 
-    python bench/option_quality.py --dataset /tmp/stn_ds --option --keyframe-interval --values 1 5 10 15
-    python bench/option_quality.py --dataset /tmp/stn_ds --option --lag-motion --values direct chained \\
+    python bench/option_quality.py --dataset /tmp/stn_ds --option=--keyframe-interval --values 1 5 10 15
+    python bench/option_quality.py --dataset /tmp/stn_ds --option=--lag-motion --values direct chained \\
         --methods translation-ewma homography-ma
 """
 
