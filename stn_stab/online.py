@@ -33,6 +33,7 @@ import torch
 from torch import Tensor, nn
 
 from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies, usable_homographies
+from stn_stab.motion.keyframes import keyframe_lag
 from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathSmoothingPlanner
 from stn_stab.smoothing import EWMA, Butterworth, DualEWMA, DualMovingAverage, Kalman, MovingAverage
 from stn_stab.stabilizer import StabilizerModule
@@ -165,7 +166,7 @@ class OnlineStabilizer(nn.Module):
         if not self._prepared:
             self._key_homo_prev = eye
             return eye.to(like.dtype).unsqueeze(0), torch.zeros(1, dtype=torch.bool, device=like.device)
-        lag = (self.num_frames - 1) % self._interval + 1
+        lag = keyframe_lag(self.num_frames, self._interval)
         homo = estimator.to_pixels(estimator.estimate_pairs(self._prepared[-lag], prepared), height, width)
         previous = eye if lag == 1 else self._key_homo_prev
         if bool(usable_homographies(homo)[0]):

@@ -12,7 +12,7 @@ from torch import Tensor
 from stn_stab.geometry import axis_affine
 from stn_stab.io.memory import release_free_memory
 from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies, usable_homographies
-from stn_stab.motion.keyframes import consecutive_from_keyframes
+from stn_stab.motion.keyframes import consecutive_from_keyframes, keyframe_lag
 from stn_stab.stabilizer import StabilizerModule, crop_offset
 from stn_stab.synthesis.opencv_warp import warp_perspective_uint8
 from stn_stab.synthesis.yuv420_render import render_i420
@@ -85,9 +85,9 @@ def estimate_stream(batches: Iterable[Tensor], estimator: MotionEstimator, lags:
         ref_idx: List[int] = []
         slots: List[Tuple[int, int]] = []
         for j in range(num):
-            frame_lags = lags if interval == 1 else [(seen + j - 1) % interval + 1]
+            frame_lags = lags if interval == 1 else [keyframe_lag(seen + j, interval)]
             for k, lag in enumerate(frame_lags):
-                if seen + j - lag >= 0:
+                if lag > 0 and seen + j - lag >= 0:  # frame 0 has no keyframe (lag 0)
                     cur_idx.append(offset + j)
                     ref_idx.append(offset + j - lag)
                     slots.append((j, k))

@@ -19,12 +19,17 @@ from typing import List, Optional
 import torch
 from torch import Tensor
 
-__all__ = ["consecutive_from_keyframes", "keyframe_lags"]
+__all__ = ["consecutive_from_keyframes", "keyframe_lag", "keyframe_lags"]
 
 
 def _check_interval(interval: int) -> None:
     if interval < 1:
         raise ValueError(f"interval must be >= 1, got {interval}")
+
+
+def keyframe_lag(frame: int, interval: int) -> int:
+    """The lag of frame ``frame``'s reference keyframe: ``(frame - 1) % interval + 1``, 0 for frame 0."""
+    return (frame - 1) % interval + 1 if frame > 0 else 0
 
 
 def keyframe_lags(num_frames: int, interval: int) -> List[int]:
@@ -44,7 +49,7 @@ def keyframe_lags(num_frames: int, interval: int) -> List[int]:
     _check_interval(interval)
     if num_frames < 0:
         raise ValueError(f"num_frames must be >= 0, got {num_frames}")
-    return [(t - 1) % interval + 1 if t > 0 else 0 for t in range(num_frames)]
+    return [keyframe_lag(t, interval) for t in range(num_frames)]
 
 
 def consecutive_from_keyframes(key_homo_cur: Tensor, interval: int, valid: Optional[Tensor] = None) -> Tensor:
