@@ -1,5 +1,5 @@
 """What the motion pass reads, and reading it ahead: the luma plane shrunk by an integer factor, decoded in a
-thread of its own.
+thread of its own, with the decoded frames kept for the render pass when they fit a budget.
 
 Torch-free (PyAV, numpy, OpenCV), so the command line starts it before torch has loaded: ``import torch``
 takes 1.4-1.8 s of a 2-core machine's time while the other core would idle, and a 10 s 720p clip decodes in
@@ -9,6 +9,7 @@ about 0.9 s.
 from typing import Optional
 
 from stn_stab.io.decoding import FrameDecoder, PathLike
+from stn_stab.io.frame_cache import FrameCache
 from stn_stab.io.prefetch import Prefetcher
 from stn_stab.io.probe import VideoInfo, probe_video
 
@@ -42,28 +43,35 @@ class MotionInput:
     """The motion pass's frames, decoded ahead in a daemon thread from construction on.
 
     Iterate over :attr:`frames` (``(image, pts)`` as :class:`~stn_stab.io.decoding.FrameDecoder` gives) once;
-    :meth:`close` stops the thread (also usable as a context manager).
+    :meth:`close` stops the thread (also usable as a context manager). With ``cache_bytes``, the decoded frames
+    are also kept in :attr:`cache` while they fit, so that the render pass need not decode them again.
 
     Args:
         decoder: usually :func:`motion_decoder`.
         ahead: most frames decoded ahead of the consumer.
+        cache_bytes: budget of :attr:`cache` (0: no cache, :attr:`cache` is ``None``).
     """
 
-    def __init__(self, decoder: FrameDecoder, ahead: int = MOTION_AHEAD_FRAMES) -> None:
+    def __init__(self, decoder: FrameDecoder, ahead: int = MOTION_AHEAD_FRAMES, cache_bytes: int = 0) -> None:
         self.decoder = decoder
-        self.frames = Prefetcher(decoder, depth=ahead)
+        self.cache: Optional[FrameCache] = FrameCache(cache_bytes) if cache_bytes > 0 else None
+        self.frames = Prefetcher(decoder.decode(self.cache), depth=ahead)
 
     @classmethod
-    def start(cls, path: PathLike) -> Optional["MotionInput"]:
+    def start(cls, path: PathLike, cache_bytes: int = 0) -> Optional["MotionInput"]:
         """Start reading ``path`` ahead, or ``None`` when it cannot be probed.
 
         A speculative start, before the arguments have been checked: whoever consumes it reports the
         problems with the input (probing it again), so none is raised here.
         """
         try:
-            return cls(motion_decoder(path))
+            return cls(motion_decoder(path), cache_bytes=cache_bytes)
         except Exception:  # noqa: BLE001 - reported by the run that follows, with its own checks
             return None
+
+    def decoded_frames(self) -> Optional[FrameCache]:
+        """The cache, when it holds every frame of the video (the motion pass has read them all); else ``None``."""
+        return self.cache if self.cache is not None and self.cache.complete else None
 
     @property
     def decoded_all(self) -> bool:

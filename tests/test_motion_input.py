@@ -61,6 +61,24 @@ class TestMotionInput:
         finally:
             ahead.close()
 
+    def test_keeps_the_decoded_frames_for_the_render_pass(self, clip_720p):
+        with MotionInput(motion_decoder(clip_720p), ahead=4, cache_bytes=2 ** 26) as ahead:
+            assert ahead.decoded_frames() is None  # not before the motion pass has read everything
+            got = [image.copy() for image, _ in ahead.frames]
+            cache = ahead.decoded_frames()
+        assert cache is not None and len(cache) == len(got) == 12
+        renderer = FrameDecoder(clip_720p, "yuv420p")
+        assert all(np.array_equal(a, b) for (a, _), (b, _) in zip(renderer.convert(cache.take()), renderer,
+                                                                   strict=True))
+
+    def test_no_cache_by_default_or_when_too_small(self, clip_720p):
+        with MotionInput(motion_decoder(clip_720p)) as ahead:
+            list(ahead.frames)
+            assert ahead.cache is None and ahead.decoded_frames() is None
+        with MotionInput(motion_decoder(clip_720p), cache_bytes=2 ** 20) as ahead:  # 12 frames need ~17 MB
+            list(ahead.frames)
+            assert ahead.cache.overflowed and ahead.decoded_frames() is None
+
     def test_start_is_quiet_about_bad_input(self, tmp_path):
         assert MotionInput.start(str(tmp_path / "missing.mp4")) is None
         (tmp_path / "notes.mp4").write_text("not a video")

@@ -37,6 +37,8 @@ TRANSFORMS_EXTENSIONS = (".json", ".csv")
 PLOT_EXTENSIONS = (".png",)
 AUTO_FILTER_METHODS = ("translation-filter", "homography-filter")
 IMPORT_SWITCH_INTERVAL_S = 0.0002  # GIL switch interval while torch loads beside the decoding thread
+#: decoded frames kept for the render pass: 10 s of 720p is ~420 MB (see stn_stab.io.frame_cache)
+DEFAULT_FRAME_CACHE_MB = 512
 
 
 class StabilizeError(Exception):
@@ -73,6 +75,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="estimate each frame's motion against a keyframe every K frames, not against the "
                              "previous frame, so that errors do not add up along the path; 1: frame to frame "
                              f"({DEFAULT_KEYFRAME_INTERVAL})")
+    parser.add_argument("--frame-cache-mb", type=int, default=DEFAULT_FRAME_CACHE_MB,
+                        help="memory for keeping the decoded frames between the two passes: a video that fits is "
+                             "decoded once (a 720p clip of up to ~12 s by default); a longer one is decoded twice "
+                             f"and memory stays bounded. 0: always decode twice ({DEFAULT_FRAME_CACHE_MB})")
     parser.add_argument("--crf", type=int, default=18, help="H.264 quality, 0-51, lower is better (18)")
     parser.add_argument("--transforms", default=None, help="write per-frame transforms to this .json or .csv")
     parser.add_argument("--plot", default=None, help="write a camera-path plot (raw vs smoothed) to this .png")
@@ -88,6 +94,8 @@ def check_args(args: argparse.Namespace) -> None:
         raise StabilizeError(f"--batch-size must be >= 1, got {args.batch_size}")
     if args.refine < 0:
         raise StabilizeError(f"--refine must be >= 0, got {args.refine}")
+    if args.frame_cache_mb < 0:
+        raise StabilizeError(f"--frame-cache-mb must be >= 0, got {args.frame_cache_mb}")
     if args.keyframe_interval < 1:
         raise StabilizeError(f"--keyframe-interval must be >= 1, got {args.keyframe_interval}")
     if not 0.0 <= args.crop < 0.9:  # also rejects NaN
@@ -106,6 +114,11 @@ def check_args(args: argparse.Namespace) -> None:
                              ("--plot", args.plot, PLOT_EXTENSIONS)):
         if path is not None and os.path.splitext(path)[1].lower() not in exts:
             raise StabilizeError(f"{flag} {path}: expected one of {', '.join(exts)}")
+
+
+def frame_cache_bytes(args: argparse.Namespace) -> int:
+    """``--frame-cache-mb`` in bytes."""
+    return args.frame_cache_mb * 2 ** 20
 
 
 def _import_beside_decoding():
@@ -133,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     def stabilize() -> dict:
         check_args(args)  # bad arguments fail at once, before any decoding or torch
         # the motion pass's decoding starts first, in a thread, and runs while torch loads
-        motion_input = MotionInput.start(args.input)
+        motion_input = MotionInput.start(args.input, cache_bytes=frame_cache_bytes(args))
         try:
             stabilize_file = _import_beside_decoding()
             return stabilize_file(args, motion_input)

@@ -16,7 +16,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from stn_stab.cli._command import one_line
-from stn_stab.cli.stabilize import MIN_SIZE, StabilizeError, check_args
+from stn_stab.cli.stabilize import MIN_SIZE, StabilizeError, check_args, frame_cache_bytes
 from stn_stab.io import AtomicOutputFile, FrameBatch, VideoReader, VideoWriter, check_output_path, probe_video
 from stn_stab.io.errors import OutputPathError
 from stn_stab.io.paths import check_writable_file, same_file
@@ -250,9 +250,11 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
         args: the parsed arguments.
         motion_input: the motion pass's frames, when their decoding was started already
             (:meth:`MotionInput.start`); used if it reads ``args.input`` as the motion pass does, and closed.
+            Its frame cache (``--frame-cache-mb`` when the command line started it) is used as it is.
 
     Returns:
-        A summary dict (frames, sizes, system, audio, replaced estimates).
+        A summary dict (frames, sizes, system, audio, replaced estimates, and `decoded_once`: whether the
+        render pass used the frames the motion pass kept, `--frame-cache-mb`, instead of decoding again).
 
     Raises:
         StabilizeError, VideoError, OSError: bad arguments or input, an unusable output path; nothing has
@@ -294,7 +296,7 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
     if motion_input is None or motion_input.decoder.config != decoder.config:
         if motion_input is not None:
             motion_input.close()
-        motion_input = MotionInput(decoder)
+        motion_input = MotionInput(decoder, cache_bytes=frame_cache_bytes(args))
     with motion_input, _progress(info.num_frames, "1/2 motion", show) as bar:
         shrink = decoder.config.shrink
         reader = VideoReader(args.input, device=device, batch_size=args.batch_size, pixel_format="luma",
@@ -302,6 +304,8 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
         batches = _cores_after_decoding(reader.batches_from(motion_input.frames), motion_input, device)
         motion = estimate_stream(_frames_of(batches, pts), estimator, module.lags(), on_batch=bar.update,
                                  shrink=shrink)
+    # the frames the motion pass decoded, when they all fitted the cache: the render pass converts them
+    decoded = motion_input.decoded_frames()
     num_frames = motion.past_homo_cur.shape[0]
     if num_frames < 2:
         raise StabilizeError(f"{args.input}: only {num_frames} decodable frame(s); need at least 2")
@@ -365,8 +369,9 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
                 write = writer.write_yuv420 if planar else writer.write
                 black = 0 if color is not None and color.full_range else 16
                 start = 0
-                # the next batches are decoded in a thread while this one is rendered and encoded
-                frames = _frames_of(prefetch(reader, depth=2))
+                source = reader if decoded is None else reader.batches_from(reader.decoder.convert(decoded.take()))
+                # the next batches are decoded (or converted) in a thread while this one is rendered and encoded
+                frames = _frames_of(prefetch(source, depth=2))
                 for rendered in render_stream(frames, module, corrections, black_level=black):
                     write(rendered.cpu(), pts=pts[start:start + rendered.shape[0]])
                     start += rendered.shape[0]
@@ -378,6 +383,7 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
             side.discard()  # a no-op once committed
     return {"frames": num_frames, "size_in": (info.width, info.height), "size_out": (out_w, out_h),
             "system": describe(module) + (f", filter {chosen_filter} (auto)" if chosen_filter else ""),
-            "filter": chosen_filter, "audio": writer.has_audio, "replaced": motion.num_replaced}
+            "filter": chosen_filter, "audio": writer.has_audio, "replaced": motion.num_replaced,
+            "decoded_once": decoded is not None}
 
 

@@ -10,7 +10,7 @@ import numbers
 import os
 import warnings
 from fractions import Fraction
-from typing import Iterator, NamedTuple, Optional, Tuple, Union
+from typing import TYPE_CHECKING, Iterable, Iterator, NamedTuple, Optional, Tuple, Union
 
 import av
 import av.error
@@ -19,6 +19,9 @@ import numpy as np
 
 from stn_stab.io.errors import CorruptVideoError
 from stn_stab.io.probe import VideoInfo, ffmpeg_reason, open_input, probe_video, select_video_stream
+
+if TYPE_CHECKING:
+    from stn_stab.io.frame_cache import FrameCache
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -95,6 +98,15 @@ class FrameDecoder:
         return self.info.width // self.config.shrink, self.info.height // self.config.shrink
 
     def __iter__(self) -> Iterator[Tuple[np.ndarray, int]]:
+        return self.decode()
+
+    def decode(self, cache: Optional["FrameCache"] = None) -> Iterator[Tuple[np.ndarray, int]]:
+        """Decode the file (``iter(decoder)`` is ``decoder.decode()``), keeping each frame in ``cache`` if given.
+
+        The cache is finished (:meth:`~stn_stab.io.frame_cache.FrameCache.finish`) when the decoding ends
+        without an error (all frames, or ``max_frames``), so that :meth:`convert` of its frames gives this
+        iteration's images again without decoding.
+        """
         container = open_input(self.config.path)
         try:
             stream = select_video_stream(container, self.config.path)
@@ -105,12 +117,16 @@ class FrameDecoder:
             index = 0
             previous: Optional[int] = None
             for frame in self._decoded_frames(container, stream):
+                if cache is not None:
+                    cache.add(frame)
                 # Frames are rescaled to the first frame's size should the resolution change mid-stream.
                 previous = self._frame_pts(frame, previous, index)
                 yield self._frame_array(frame), previous
                 index += 1
                 if index >= limit:
                     break
+            if cache is not None:
+                cache.finish()
             if index < min(limit, self.info.num_frames) and self.info.frame_count_source == "container":
                 # A file cut at a packet boundary just ends early; MP4 edit lists can also cause this.
                 warnings.warn(
@@ -121,6 +137,14 @@ class FrameDecoder:
                 )
         finally:
             container.close()
+
+    def convert(self, frames: Iterable["av.VideoFrame"]) -> Iterator[Tuple[np.ndarray, int]]:
+        """``(image, pts)`` of frames decoded already (a :class:`~stn_stab.io.frame_cache.FrameCache`'s), as
+        iterating would give them: the same conversion and timestamps, without opening the file."""
+        previous: Optional[int] = None
+        for index, frame in enumerate(frames):
+            previous = self._frame_pts(frame, previous, index)
+            yield self._frame_array(frame), previous
 
     def _decoded_frames(self, container: "av.container.InputContainer", stream) -> Iterator["av.VideoFrame"]:
         """Decoded frames in presentation order; damaged data becomes :class:`CorruptVideoError`.

@@ -415,6 +415,7 @@ class TestBadArguments:
         (["--batch-size", "0"], "--batch-size must be >= 1"),
         (["--refine", "-1"], "--refine must be >= 0"),
         (["--keyframe-interval", "0"], "--keyframe-interval must be >= 1"),
+        (["--frame-cache-mb", "-1"], "--frame-cache-mb must be >= 0"),
         (["--crf", "60"], "--crf must be in [0, 51]"),
         (["--level", "-3"], "--level must be a positive number"),
         (["--device", "nonsense"], "--device nonsense"),
@@ -675,6 +676,31 @@ class TestMotionInputHandOver:
         assert not other.frames._thread.is_alive()  # closed, not left running
 
 
+    def test_frames_that_fit_are_decoded_once(self, full_mp4, tmp_path, monkeypatch):
+        import av
+        import numpy as np
+
+        import stn_stab.io.decoding as decoding
+
+        opened = []
+        real_open = decoding.open_input
+        monkeypatch.setattr(decoding, "open_input", lambda path: opened.append(path) or real_open(path))
+        outputs = {}
+        for budget in ("512", "0"):
+            opened.clear()
+            outputs[budget] = str(tmp_path / f"cache_{budget}.mp4")
+            summary = stabilize_file.stabilize_file(self.parsed(full_mp4.path, "-o", outputs[budget],
+                                                                "--frame-cache-mb", budget))
+            assert summary["decoded_once"] == (budget != "0")
+            assert opened.count(full_mp4.path) == (1 if budget != "0" else 2)  # the passes' decoders
+        # the same frames rendered either way (x264 may differ by rounding between runs: compare decoded pixels)
+        decoded = {}
+        for budget, path in outputs.items():
+            with av.open(path) as container:
+                decoded[budget] = np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)])
+        assert decoded["512"].shape == decoded["0"].shape and decoded["0"].shape[0] == len(full_mp4.pts)
+        assert np.abs(decoded["512"].astype(int) - decoded["0"]).mean() < 0.5
+
     def test_the_gil_switch_interval_is_restored(self, plain_mp4, tmp_path, helpers):
         import sys
 
@@ -686,7 +712,7 @@ class TestMotionInputHandOver:
         from stn_stab.motion_input import MotionInput
 
         started = []
-        monkeypatch.setattr(MotionInput, "start", classmethod(lambda cls, path: started.append(path)))
+        monkeypatch.setattr(MotionInput, "start", classmethod(lambda cls, path, cache_bytes=0: started.append(path)))
         result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--crop", "0.95")
         helpers.assert_one_line_error(result, "--crop must be in [0, 0.9)")
         assert started == []
