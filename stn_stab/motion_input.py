@@ -54,7 +54,8 @@ class MotionInput:
 
     def __init__(self, decoder: FrameDecoder, ahead: int = MOTION_AHEAD_FRAMES, cache_bytes: int = 0) -> None:
         self.decoder = decoder
-        self.cache: Optional[FrameCache] = FrameCache(cache_bytes) if cache_bytes > 0 else None
+        expected = decoder.info.num_frames if decoder.config.max_frames is None else None
+        self.cache: Optional[FrameCache] = FrameCache(cache_bytes, expected) if cache_bytes > 0 else None
         self.frames = Prefetcher(decoder.decode(self.cache), depth=ahead)
 
     @classmethod

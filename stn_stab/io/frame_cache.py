@@ -9,7 +9,7 @@ bounded by the budget whatever the video's length.
 """
 
 import threading
-from typing import Iterator, List
+from typing import Iterator, List, Optional
 
 import av
 
@@ -32,15 +32,20 @@ class FrameCache:
     ``add`` / ``finish`` (the decoding thread) and ``complete`` / ``take`` (the consumer) may run in different
     threads.
 
+    With ``expected_frames`` (the header's frame count), a video whose first frame says that it will not fit
+    is not kept at all: a long video then holds no memory for a cache that would overflow anyway.
+
     Args:
         max_bytes: the budget; 0 keeps nothing.
+        expected_frames: the video's frame count as far as it is known (``None``: unknown).
 
     Raises:
-        TypeError, ValueError: ``max_bytes`` is not an int >= 0.
+        TypeError, ValueError: ``max_bytes`` is not an int >= 0, ``expected_frames`` not an int >= 0.
     """
 
-    def __init__(self, max_bytes: int) -> None:
+    def __init__(self, max_bytes: int, expected_frames: Optional[int] = None) -> None:
         self.max_bytes = check_int("max_bytes", max_bytes, 0)
+        self.expected_frames = None if expected_frames is None else check_int("expected_frames", expected_frames, 0)
         self._frames: List[av.VideoFrame] = []
         self._nbytes = 0
         self._overflowed = False
@@ -54,7 +59,8 @@ class FrameCache:
             if self._overflowed or self._finished:
                 return
             size = frame_bytes(frame)
-            if self._nbytes + size > self.max_bytes:
+            expected = size * self.expected_frames if self.expected_frames and not self._frames else 0
+            if self._nbytes + size > self.max_bytes or expected > self.max_bytes:
                 self._frames = []
                 self._nbytes = 0
                 self._overflowed = True

@@ -58,6 +58,17 @@ class TestFrameCache:
         _, short, _ = _decoded_with(square_mp4.path, "rgb24", full.nbytes - 1)
         assert exact.complete and not short.complete
 
+    def test_a_video_stated_too_long_is_not_kept_at_all(self, square_mp4):
+        _, full, _ = _decoded_with(square_mp4.path, "rgb24", 10 ** 8)
+        stated_long = FrameCache(full.nbytes, expected_frames=31)  # 31 frames of this size would not fit
+        decoder = FrameDecoder(square_mp4.path)
+        frames = decoder.decode(stated_long)
+        next(frames)
+        assert stated_long.overflowed and len(stated_long) == 0  # from the first frame on
+        frames.close()
+        stated_right = FrameCache(full.nbytes, expected_frames=30)
+        assert len(list(decoder.decode(stated_right))) == 30 and stated_right.complete
+
     def test_zero_budget_keeps_nothing(self, square_mp4):
         _, cache, _ = _decoded_with(square_mp4.path, "rgb24", 0)
         assert cache.overflowed and not cache.complete
@@ -108,6 +119,8 @@ class TestFrameCache:
             FrameCache(-1)
         with pytest.raises(TypeError, match="max_bytes"):
             FrameCache(1.5)
+        with pytest.raises(ValueError, match="expected_frames"):
+            FrameCache(10, expected_frames=-1)
 
     def test_needs_no_torch(self):
         code = "import sys; import stn_stab.io.frame_cache; sys.exit('torch' in sys.modules)"
