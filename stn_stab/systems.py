@@ -73,7 +73,9 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         smoother = build_smoother(name, lvl, fps)
         model = method.split("-")[0]
         synthesis = "translate" if model == "translation" else "warp"
-        return StabilizerModule(estimator, PathSmoothingPlanner(smoother, model), synthesis, crop_ratio)
+        # the path is extended by two seconds at each end (the filters' cut-offs are in Hz)
+        planner = PathSmoothingPlanner(smoother, model, end_pad=max(1, round(2.0 * fps)))
+        return StabilizerModule(estimator, planner, synthesis, crop_ratio)
     if filter_name is not None or level is not None:
         raise ValueError(f"method {method!r} takes no --filter/--level (use a *-filter method)")
     if method.startswith("homography-ma"):

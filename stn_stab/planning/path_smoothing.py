@@ -12,6 +12,9 @@ from stn_stab.planning.camera_path import (
     path_from_homographies,
 )
 
+#: frames the detrended path is extended by at both ends before filtering (:func:`smooth_detrended`)
+DEFAULT_END_PAD = 60
+
 
 def corrections_from_paths(path: Tensor, smooth_path: Tensor, model: str, height: int, width: int) -> Tensor:
     """Corrections ``stable_homo_cur`` ``(T, 3, 3)`` that move each frame from ``path`` onto ``smooth_path``.
@@ -44,20 +47,58 @@ def end_point_trend(path: Tensor) -> Tensor:
     return path[:1] + ramp * (path[-1:] - path[:1])
 
 
+def least_squares_trend(path: Tensor) -> Tensor:
+    """The least-squares straight line ``(T, P)`` through ``path`` ``(T, P)``, per parameter, over the frame index.
+
+    Unlike :func:`end_point_trend` it does not pass through the shaky first and last frames: it averages
+    the whole path. A path of one frame is its own trend.
+    """
+    num = path.shape[0]
+    if num < 2:
+        return path.clone()
+    t = torch.arange(num, dtype=path.dtype, device=path.device)[:, None]
+    t_centred = t - t.mean()
+    mean = path.mean(dim=0, keepdim=True)
+    slope = (t_centred * (path - mean)).sum(dim=0, keepdim=True) / (t_centred * t_centred).sum()
+    return mean + slope * t_centred
+
+
+def smooth_detrended(path: Tensor, smoother: nn.Module, end_pad: int) -> Tensor:
+    """``X_lpf`` ``(T, P)``: ``path`` ``(T, P)`` minus its least-squares line, extended by ``end_pad`` zeros at
+    both ends, filtered by ``smoother``, cut back to ``T`` frames, plus the line.
+
+    Why: a filter has to assume something beyond the clip's ends. The filters' own padding (odd extension for
+    Butterworth, reflection for Gaussian) makes the smoothed path pass through, or near, the first and last
+    frames' *shaky* positions, so the shake of the frames near both ends stays (about a second's worth at
+    Table 7.1's levels). Here the path is assumed to go on along its straight line: a pan stays a pan and a
+    still camera stays still up to the ends. Measured in memory on the 5-clip dataset with the shipped
+    estimator, against the line through the end points and the filters' own padding: mean SSIM 0.776 -> 0.817
+    (homography-filter), 0.724 -> 0.754 (translation-filter); each clip gained.
+    """
+    trend = least_squares_trend(path)
+    residual = path - trend
+    pad = torch.zeros(end_pad, path.shape[1], dtype=path.dtype, device=path.device)
+    smooth = smoother(torch.cat([pad, residual, pad], dim=0).unsqueeze(0)).squeeze(0)
+    return smooth[end_pad:end_pad + path.shape[0]] + trend
+
+
 def plan_path_smoothing(prev_homo_cur: Tensor, smoother: nn.Module, model: str, height: int,
-                        width: int, detrend: bool = True) -> Tensor:
+                        width: int, detrend: bool = True, end_pad: int = DEFAULT_END_PAD) -> Tensor:
     """Corrections ``stable_homo_cur`` ``(T, 3, 3)`` from frame-to-frame motion ``(T - 1, 3, 3)``.
 
-    With ``detrend`` the line through the path's end points is taken out before filtering and put back
-    after, so that filters padding by reflection (Gaussian, moving average) keep a pan a pan up to the
-    clip's ends instead of bending it flat there; the filters are linear, so nothing else changes.
+    With ``detrend`` the path's least-squares line is taken out before filtering, the rest is extended by
+    ``end_pad`` zeros at both ends, and the line is put back after (:func:`smooth_detrended`), so that the
+    ends follow the path's line instead of the shaky end frames, and a pan stays a pan up to the clip's ends;
+    the filters are linear, so nothing else changes. Without it the path is filtered as it is (causal use).
 
     Eager-mode convenience (TorchScript can't take a module argument): :class:`PathSmoothingPlanner`
     runs the same steps.
     """
     path = path_from_homographies(accumulate_path(prev_homo_cur), model, height, width)    # X_act
-    trend = end_point_trend(path) if detrend else torch.zeros_like(path)
-    smooth_path = smoother((path - trend).unsqueeze(0)).squeeze(0) + trend                   # X_lpf
+    if detrend:
+        smooth_path = smooth_detrended(path, smoother, end_pad)                               # X_lpf
+    else:
+        smooth_path = smoother(path.unsqueeze(0)).squeeze(0)
     return corrections_from_paths(path, smooth_path, model, height, width)
 
 
@@ -71,21 +112,28 @@ class PathSmoothingPlanner(nn.Module):
     Args:
         smoother: the path filter.
         model: ``"translation"``, ``"similarity"`` or ``"homography"``.
-        detrend: filter the path minus the line through its end points (see :func:`plan_path_smoothing`).
-            Only for offline (non-causal) use: the end point is in the future.
+        detrend: filter the path minus its least-squares line, extended by ``end_pad`` zeros at both ends
+            (:func:`smooth_detrended`). Only for offline (non-causal) use: the line depends on the future.
+        end_pad: frames of the extension (default 60: two seconds at 30 fps, longer than the filters'
+            transients at Table 7.1's levels).
     """
 
     lags: List[int]
     model: str
     detrend: bool
+    end_pad: int
 
-    def __init__(self, smoother: nn.Module, model: str = "similarity", detrend: bool = True) -> None:
+    def __init__(self, smoother: nn.Module, model: str = "similarity", detrend: bool = True,
+                 end_pad: int = DEFAULT_END_PAD) -> None:
         super().__init__()
         if model not in PATH_MODELS:
             raise ValueError(f"model must be one of {PATH_MODELS}, got {model!r}")
+        if isinstance(end_pad, bool) or not isinstance(end_pad, int) or end_pad < 0:
+            raise ValueError(f"end_pad must be an int >= 0, got {end_pad!r}")
         self.smoother = smoother
         self.model = model
         self.detrend = detrend
+        self.end_pad = end_pad
         self.lags = [1]
 
     def forward(self, past_homo_cur: Tensor, valid: Tensor, height: int, width: int) -> Tensor:
@@ -98,6 +146,13 @@ class PathSmoothingPlanner(nn.Module):
             width: frame width in pixels.
         """
         path = path_from_homographies(accumulate_path(past_homo_cur[1:, 0]), self.model, height, width)
-        trend = end_point_trend(path) if self.detrend else torch.zeros_like(path)
-        smooth_path = self.smoother((path - trend).unsqueeze(0)).squeeze(0) + trend
+        if self.detrend:
+            # smooth_detrended's steps (TorchScript can't pass the smoother module to a function)
+            trend = least_squares_trend(path)
+            pad = torch.zeros(self.end_pad, path.shape[1], dtype=path.dtype, device=path.device)
+            extended = torch.cat([pad, path - trend, pad], dim=0)
+            smooth_path = self.smoother(extended.unsqueeze(0)).squeeze(0)[self.end_pad:self.end_pad + path.shape[0]]
+            smooth_path = smooth_path + trend
+        else:
+            smooth_path = self.smoother(path.unsqueeze(0)).squeeze(0)
         return corrections_from_paths(path, smooth_path, self.model, height, width)

@@ -9,8 +9,13 @@ from stn_stab.data.procedural import clouds
 from stn_stab.data.synthetic_video import make_unsteady_video
 from stn_stab.planning import PathSmoothingPlanner, accumulate_path
 from stn_stab.planning.camera_path import path_from_homographies
-from stn_stab.planning.path_smoothing import end_point_trend, plan_path_smoothing
-from stn_stab.smoothing import EWMA, MovingAverage
+from stn_stab.planning.path_smoothing import (
+    end_point_trend,
+    least_squares_trend,
+    plan_path_smoothing,
+    smooth_detrended,
+)
+from stn_stab.smoothing import EWMA, MovingAverage, build_smoother
 from stn_stab.synthesis import homography_warp
 
 from .test_camera_path import HEIGHT, WIDTH, random_homographies, similarity_np
@@ -139,6 +144,65 @@ class TestPathSmoothingPlanner:
         out = PathSmoothingPlanner(EWMA(0.3))(torch.eye(3)[None, None], valid_mask(1), HEIGHT, WIDTH)
         torch.testing.assert_close(out, torch.eye(3)[None])
 
+    def test_module_equals_function_for_any_end_pad(self):
+        smoother = build_smoother("butterworth", 60.0, 30.0)
+        prev_homo_cur = random_homographies(30, seed=9)
+        for end_pad in (0, 7, 45):
+            out = PathSmoothingPlanner(smoother, "similarity", end_pad=end_pad)(lagged(prev_homo_cur), valid_mask(31),
+                                                                                 HEIGHT, WIDTH)
+            torch.testing.assert_close(out, plan_path_smoothing(prev_homo_cur, smoother, "similarity", HEIGHT, WIDTH,
+                                                                end_pad=end_pad))
+
     def test_errors(self):
         with pytest.raises(ValueError, match="model"):
             PathSmoothingPlanner(EWMA(0.3), "affine")
+        for end_pad in (-1, True, 2.0):
+            with pytest.raises(ValueError, match="end_pad"):
+                PathSmoothingPlanner(EWMA(0.3), end_pad=end_pad)
+
+
+class TestLeastSquaresTrend:
+    def test_against_numpy_polyfit(self):
+        np = pytest.importorskip("numpy")
+        path = torch.randn(25, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+        t = np.arange(25)
+        expected = np.stack([np.polyval(np.polyfit(t, path[:, p].numpy(), 1), t) for p in range(3)], axis=1)
+        torch.testing.assert_close(least_squares_trend(path), torch.from_numpy(expected))
+
+    def test_a_line_is_its_own_trend(self):
+        t = torch.arange(9, dtype=torch.float64)[:, None]
+        line = torch.cat([2.0 * t - 1.0, -0.5 * t], dim=1)
+        torch.testing.assert_close(least_squares_trend(line), line)
+
+    def test_one_frame(self):
+        path = torch.tensor([[1.0, -2.0]], dtype=torch.float64)
+        torch.testing.assert_close(least_squares_trend(path), path)
+
+
+class TestSmoothDetrended:
+    def test_end_frames_of_a_still_camera_are_corrected(self):
+        # a still camera's shake (zero-mean noise, EWMA-smoothed as Algorithm 1 does): the smoothed path should
+        # stay near the camera's true position (0) at the clip's ends too. The line through the end points,
+        # with the filter's own (odd) padding, pins the ends to the shaky end frames.
+        smoother = build_smoother("butterworth", 60.0, 30.0)
+        new_error = old_error = 0.0
+        for seed in range(20):
+            shake = random_shake_path(120, torch.Generator().manual_seed(seed), dtype=torch.float64)
+            path = 100.0 * shake[:, 2:]                                   # x, y in px of a 100 px frame
+            new = smooth_detrended(path, smoother, 60)
+            trend = end_point_trend(path)
+            old = smoother((path - trend)[None])[0] + trend
+            new_error += float(new[[0, -1]].abs().mean())
+            old_error += float(old[[0, -1]].abs().mean())
+        assert new_error < 0.5 * old_error  # measured: about a third
+
+    def test_zero_end_pad_filters_the_residual_as_it_is(self):
+        smoother = EWMA(0.3)
+        path = torch.randn(12, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+        trend = least_squares_trend(path)
+        torch.testing.assert_close(smooth_detrended(path, smoother, 0), smoother((path - trend)[None])[0] + trend)
+
+    def test_keeps_a_straight_pan(self):
+        t = torch.arange(50, dtype=torch.float64)[:, None]
+        pan = torch.cat([3.0 * t, -t], dim=1)
+        torch.testing.assert_close(smooth_detrended(pan, build_smoother("gaussian", 10.0, 30.0), 60), pan)

@@ -27,10 +27,9 @@ class TestOutputPath:
         raw = output_path(prev, torch.eye(3, dtype=torch.float64).repeat(40, 1, 1), model, 72, 96)
         assert not torch.allclose(got, raw)
         from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
-        from stn_stab.planning.path_smoothing import end_point_trend
+        from stn_stab.planning.path_smoothing import DEFAULT_END_PAD, smooth_detrended
         path = path_from_homographies(accumulate_path(prev), model, 72, 96)
-        trend = end_point_trend(path)
-        expected = smoother((path - trend)[None])[0] + trend
+        expected = smooth_detrended(path, smoother, DEFAULT_END_PAD)
         torch.testing.assert_close(got, expected, atol=1e-9, rtol=1e-9)
 
     def test_shape_errors(self):
