@@ -4,6 +4,7 @@ from typing import Optional
 
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathSmoothingPlanner
+from stn_stab.planning.path_smoothing import end_pad_frames
 from stn_stab.smoothing import build_smoother
 from stn_stab.smoothing.units import TABLE_7_2_HOMOGRAPHY, TABLE_7_3_TRANSLATION
 from stn_stab.stabilizer import StabilizerModule
@@ -73,8 +74,7 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         smoother = build_smoother(name, lvl, fps)
         model = method.split("-")[0]
         synthesis = "translate" if model == "translation" else "warp"
-        # the path is extended by two seconds at each end (the filters' cut-offs are in Hz)
-        planner = PathSmoothingPlanner(smoother, model, end_pad=max(1, round(2.0 * fps)))
+        planner = PathSmoothingPlanner(smoother, model, end_pad=end_pad_frames(fps))
         return StabilizerModule(estimator, planner, synthesis, crop_ratio)
     if filter_name is not None or level is not None:
         raise ValueError(f"method {method!r} takes no --filter/--level (use a *-filter method)")

@@ -14,6 +14,13 @@ from stn_stab.planning.camera_path import (
 
 #: frames the detrended path is extended by at both ends before filtering (:func:`smooth_detrended`)
 DEFAULT_END_PAD = 60
+END_PAD_SECONDS = 2.0
+
+
+def end_pad_frames(fps: float) -> int:
+    """The extension for a video at ``fps``: :data:`END_PAD_SECONDS` of frames (the filters' cut-offs are in Hz,
+    so their transients last a number of seconds), at least 1."""
+    return max(1, round(END_PAD_SECONDS * fps))
 
 
 def corrections_from_paths(path: Tensor, smooth_path: Tensor, model: str, height: int, width: int) -> Tensor:

@@ -29,7 +29,7 @@ import torch
 from torch import Tensor, nn
 
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
-from stn_stab.planning.path_smoothing import PathSmoothingPlanner, end_point_trend
+from stn_stab.planning.path_smoothing import PathSmoothingPlanner, end_pad_frames, end_point_trend
 from stn_stab.selection.border import border_excess
 from stn_stab.selection.candidates import Candidate, path_model, table_7_1_candidates
 from stn_stab.selection.output_path import output_path, path_en_low
@@ -185,7 +185,8 @@ def score_without_ground_truth(prev_homo_cur: Tensor, system: str, height: int, 
         dx = gauss_mean_abs * math.sqrt(float((lever_x * mse).sum())) / width
         dy = gauss_mean_abs * math.sqrt(float((lever_y * mse).sum())) / height
         with torch.no_grad():
-            corrections = PathSmoothingPlanner(smoother, model)(past_homo_cur, valid, height, width)
+            planner = PathSmoothingPlanner(smoother, model, end_pad=end_pad_frames(fps))
+            corrections = planner(past_homo_cur, valid, height, width)
         en_low = path_en_low(output_path(prev, corrections, model, height, width))
         border = float(border_excess(corrections, height, width, crop_ratio).max())
         score = dx + dy + alpha / en_low
