@@ -42,7 +42,7 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
                      level: Optional[float] = None, fps: float = 30.0,
                      estimator: Optional[MotionEstimator] = None, crop_ratio: float = 0.1,
                      window: int = 20, damping: float = 0.9,
-                     lag_motion: str = DEFAULT_LAG_MOTION) -> StabilizerModule:
+                     lag_motion: str = DEFAULT_LAG_MOTION, still_camera: str = "auto") -> StabilizerModule:
     """Build a named stabiliser.
 
     Args:
@@ -58,6 +58,9 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         lag_motion: how the Ch. 5/6 systems get the motion to the previous ``window`` frames (``"direct"``: the
             network on every pair, ``"chained"``: composed from frame-to-frame motion; see
             :class:`~stn_stab.stabilizer.StabilizerModule`). The other systems use lag 1 only.
+        still_camera: the ``*-filter`` systems' view lock (:class:`~stn_stab.planning.PathSmoothingPlanner`):
+            ``"auto"`` (default) locks the view when the smoothed path says the camera stood still, ``"on"``
+            always, ``"off"`` never. The Ch. 5/6 and MVI systems take only ``"auto"`` or ``"off"`` (no lock).
 
     Raises:
         ValueError: unknown method or filter, or a filter given to a method without one.
@@ -74,10 +77,12 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         smoother = build_smoother(name, lvl, fps)
         model = method.split("-")[0]
         synthesis = "translate" if model == "translation" else "warp"
-        planner = PathSmoothingPlanner(smoother, model, end_pad=end_pad_frames(fps))
+        planner = PathSmoothingPlanner(smoother, model, end_pad=end_pad_frames(fps), still_camera=still_camera)
         return StabilizerModule(estimator, planner, synthesis, crop_ratio)
     if filter_name is not None or level is not None:
         raise ValueError(f"method {method!r} takes no --filter/--level (use a *-filter method)")
+    if still_camera == "on":
+        raise ValueError(f"method {method!r} cannot lock the view (--still-camera on): use a *-filter method")
     if method.startswith("homography-ma"):
         planner = LagAveragePlanner(window, "mean", method.endswith("dual"), "homography")
         return StabilizerModule(estimator, planner, "warp", crop_ratio, clamp_scale=True, lag_motion=lag_motion)

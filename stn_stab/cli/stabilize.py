@@ -71,6 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--full-frame", default="auto", choices=["auto", "on", "off"],
                         help="refine the motion on the whole frame, towards the dominant (background) motion; "
                              "auto: on for the warp systems, off for the translation ones (3.5x faster)")
+    parser.add_argument("--still-camera", default="auto", choices=["auto", "on", "off"],
+                        help="*-filter methods: lock the view to one position (a tripod) when the smoothed camera path "
+                             "stays still (auto), always (on) or never (off) (auto)")
     parser.add_argument("--keyframe-interval", type=int, default=DEFAULT_KEYFRAME_INTERVAL,
                         help="estimate each frame's motion against a keyframe every K frames, not against the "
                              "previous frame, so that errors do not add up along the path; 1: frame to frame "
@@ -161,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"{args.output}: {summary['frames']} frames, {summary['size_in'][0]}x{summary['size_in'][1]} -> "
               f"{summary['size_out'][0]}x{summary['size_out'][1]}, {summary['system']}"
+              f"{', still camera: view locked' if summary['locked_view'] else ''}"
               f"{', audio kept' if summary['audio'] else ''}")
     return code
 

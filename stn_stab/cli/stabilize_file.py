@@ -24,6 +24,7 @@ from stn_stab.io.prefetch import prefetch
 from stn_stab.io.probe import ColorTags, VideoInfo
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.motion_input import MotionInput, motion_decoder
+from stn_stab.planning import PathSmoothingPlanner
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
 from stn_stab.stabilizer import StabilizerModule, describe
 from stn_stab.streaming import estimate_stream, render_stream
@@ -253,7 +254,8 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
             Its frame cache (``--frame-cache-mb`` when the command line started it) is used as it is.
 
     Returns:
-        A summary dict (frames, sizes, system, audio, replaced estimates, and `decoded_once`: whether the
+        A summary dict (frames, sizes, system, audio, replaced estimates, `locked_view`: whether the still-camera
+        lock was used, and `decoded_once`: whether the
         render pass used the frames the motion pass kept, `--frame-cache-mb`, instead of decoding again).
 
     Raises:
@@ -278,7 +280,7 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
         module: StabilizerModule = build_stabilizer(args.method, None if auto_filter else args.filter_name,
                                                     args.level, fps=fps,
                                                     estimator=estimator, crop_ratio=args.crop,
-                                                    lag_motion=args.lag_motion)
+                                                    lag_motion=args.lag_motion, still_camera=args.still_camera)
         out_h, out_w = module.output_size(info.height, info.width)
     except ValueError as err:
         raise StabilizeError(one_line(err)) from None
@@ -324,7 +326,7 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
         choice = choose_filter(motion.past_homo_cur[1:, 0].double().cpu(), args.method, info.height, info.width,
                                fps, args.crop)
         module = build_stabilizer(args.method, choice.filter_name, choice.level, fps=fps, estimator=estimator,
-                                  crop_ratio=args.crop).to(device).eval()
+                                  crop_ratio=args.crop, still_camera=args.still_camera).to(device).eval()
         chosen_filter = f"{choice.filter_name} {choice.level:g}"
     else:
         chosen_filter = None
@@ -332,6 +334,8 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
     # plan: the whole path is small (T x L x 3 x 3)
     with torch.no_grad():
         corrections = module.plan(motion.past_homo_cur, motion.valid, info.height, info.width)
+        locked_view = isinstance(module.planner, PathSmoothingPlanner) and module.planner.locks_view(
+            motion.past_homo_cur, info.height, info.width)
     corrections, num_bad = _identity_where_non_finite(corrections)
     if num_bad:
         warnings.warn(f"{num_bad} planned correction(s) were non-finite; those frames are left uncorrected",
@@ -384,6 +388,6 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
     return {"frames": num_frames, "size_in": (info.width, info.height), "size_out": (out_w, out_h),
             "system": describe(module) + (f", filter {chosen_filter} (auto)" if chosen_filter else ""),
             "filter": chosen_filter, "audio": writer.has_audio, "replaced": motion.num_replaced,
-            "decoded_once": decoded is not None}
+            "decoded_once": decoded is not None, "locked_view": locked_view}
 
 

@@ -11,7 +11,10 @@ from stn_stab.planning.camera_path import (
     homographies_from_path,
     path_from_homographies,
 )
+from stn_stab.planning.still_camera import is_still_camera
 
+#: ``still_camera`` values of :class:`PathSmoothingPlanner`
+STILL_CAMERA_MODES: List[str] = ["off", "auto", "on"]
 #: frames the detrended path is extended by at both ends before filtering (:func:`smooth_detrended`)
 DEFAULT_END_PAD = 60
 END_PAD_SECONDS = 2.0
@@ -90,22 +93,30 @@ def smooth_detrended(path: Tensor, smoother: nn.Module, end_pad: int) -> Tensor:
 
 
 def plan_path_smoothing(prev_homo_cur: Tensor, smoother: nn.Module, model: str, height: int,
-                        width: int, detrend: bool = True, end_pad: int = DEFAULT_END_PAD) -> Tensor:
+                        width: int, detrend: bool = True, end_pad: int = DEFAULT_END_PAD,
+                        still_camera: str = "off") -> Tensor:
     """Corrections ``stable_homo_cur`` ``(T, 3, 3)`` from frame-to-frame motion ``(T - 1, 3, 3)``.
 
     With ``detrend`` the path's least-squares line is taken out before filtering, the rest is extended by
     ``end_pad`` zeros at both ends, and the line is put back after (:func:`smooth_detrended`), so that the
     ends follow the path's line instead of the shaky end frames, and a pan stays a pan up to the clip's ends;
     the filters are linear, so nothing else changes. Without it the path is filtered as it is (causal use).
+    ``still_camera`` is :class:`PathSmoothingPlanner`'s.
 
     Eager-mode convenience (TorchScript can't take a module argument): :class:`PathSmoothingPlanner`
     runs the same steps.
     """
-    path = path_from_homographies(accumulate_path(prev_homo_cur), model, height, width)    # X_act
-    if detrend:
-        smooth_path = smooth_detrended(path, smoother, end_pad)                               # X_lpf
-    else:
-        smooth_path = smoother(path.unsqueeze(0)).squeeze(0)
+    if still_camera not in STILL_CAMERA_MODES:
+        raise ValueError(f"still_camera must be one of {STILL_CAMERA_MODES}, got {still_camera!r}")
+
+    def smooth(path: Tensor) -> Tensor:
+        return smooth_detrended(path, smoother, end_pad) if detrend else smoother(path.unsqueeze(0)).squeeze(0)
+
+    first_homo_cur = accumulate_path(prev_homo_cur)
+    path = path_from_homographies(first_homo_cur, model, height, width)                     # X_act
+    lock = still_camera == "on" or (still_camera == "auto" and bool(is_still_camera(
+        smooth(path_from_homographies(first_homo_cur, "similarity", height, width)), height, width)))
+    smooth_path = path.mean(dim=0, keepdim=True).expand_as(path) if lock else smooth(path)   # X_lpf
     return corrections_from_paths(path, smooth_path, model, height, width)
 
 
@@ -123,25 +134,62 @@ class PathSmoothingPlanner(nn.Module):
             (:func:`smooth_detrended`). Only for offline (non-causal) use: the line depends on the future.
         end_pad: frames of the extension (default 60: two seconds at 30 fps, longer than the filters'
             transients at Table 7.1's levels).
+        still_camera: ``"off"``; ``"on"``: lock the view, i.e. every frame is moved onto the path's mean
+            (a tripod); ``"auto"``: lock it when the smoothed path stays still
+            (:func:`~stn_stab.planning.still_camera.is_still_camera`), else smooth. Offline only, as ``detrend``.
+
+    Raises:
+        ValueError: an unknown ``model`` or ``still_camera``, a bad ``end_pad``, or ``still_camera`` without
+            ``detrend``.
     """
 
     lags: List[int]
     model: str
     detrend: bool
     end_pad: int
+    still_camera: str
 
     def __init__(self, smoother: nn.Module, model: str = "similarity", detrend: bool = True,
-                 end_pad: int = DEFAULT_END_PAD) -> None:
+                 end_pad: int = DEFAULT_END_PAD, still_camera: str = "off") -> None:
         super().__init__()
         if model not in PATH_MODELS:
             raise ValueError(f"model must be one of {PATH_MODELS}, got {model!r}")
         if isinstance(end_pad, bool) or not isinstance(end_pad, int) or end_pad < 0:
             raise ValueError(f"end_pad must be an int >= 0, got {end_pad!r}")
+        if still_camera not in STILL_CAMERA_MODES:
+            raise ValueError(f"still_camera must be one of {STILL_CAMERA_MODES}, got {still_camera!r}")
+        if still_camera != "off" and not detrend:
+            raise ValueError("still_camera needs the whole path (offline): use detrend=True, or still_camera='off'")
         self.smoother = smoother
         self.model = model
         self.detrend = detrend
         self.end_pad = end_pad
+        self.still_camera = still_camera
         self.lags = [1]
+
+    def _smooth(self, path: Tensor) -> Tensor:
+        """``X_lpf`` ``(T, P)`` of ``path`` ``(T, P)``: :func:`smooth_detrended`'s steps with ``detrend`` (TorchScript
+        can't pass the smoother module to a function), else the filter alone."""
+        if not self.detrend:
+            return self.smoother(path.unsqueeze(0)).squeeze(0)
+        trend = least_squares_trend(path)
+        pad = torch.zeros(self.end_pad, path.shape[1], dtype=path.dtype, device=path.device)
+        extended = torch.cat([pad, path - trend, pad], dim=0)
+        return self.smoother(extended.unsqueeze(0)).squeeze(0)[self.end_pad:self.end_pad + path.shape[0]] + trend
+
+    def _lock(self, first_homo_cur: Tensor, height: int, width: int) -> Tensor:
+        # a 0-dim bool tensor, so that torch.export keeps the choice data-dependent
+        if self.still_camera == "on":
+            return torch.ones((), dtype=torch.bool, device=first_homo_cur.device)
+        similarity = self._smooth(path_from_homographies(first_homo_cur, "similarity", height, width))
+        return is_still_camera(similarity, height, width)
+
+    @torch.jit.export
+    def locks_view(self, past_homo_cur: Tensor, height: int, width: int) -> bool:
+        """Whether :meth:`forward` locks the view for this motion (``still_camera`` on, or auto and still)."""
+        if self.still_camera == "off":
+            return False
+        return bool(self._lock(accumulate_path(past_homo_cur[1:, 0]), height, width))
 
     def forward(self, past_homo_cur: Tensor, valid: Tensor, height: int, width: int) -> Tensor:
         """Corrections ``stable_homo_cur`` ``(T, 3, 3)``.
@@ -152,14 +200,11 @@ class PathSmoothingPlanner(nn.Module):
             height: frame height in pixels.
             width: frame width in pixels.
         """
-        path = path_from_homographies(accumulate_path(past_homo_cur[1:, 0]), self.model, height, width)
-        if self.detrend:
-            # smooth_detrended's steps (TorchScript can't pass the smoother module to a function)
-            trend = least_squares_trend(path)
-            pad = torch.zeros(self.end_pad, path.shape[1], dtype=path.dtype, device=path.device)
-            extended = torch.cat([pad, path - trend, pad], dim=0)
-            smooth_path = self.smoother(extended.unsqueeze(0)).squeeze(0)[self.end_pad:self.end_pad + path.shape[0]]
-            smooth_path = smooth_path + trend
-        else:
-            smooth_path = self.smoother(path.unsqueeze(0)).squeeze(0)
+        first_homo_cur = accumulate_path(past_homo_cur[1:, 0])
+        path = path_from_homographies(first_homo_cur, self.model, height, width)
+        smooth_path = self._smooth(path)
+        if self.still_camera != "off":
+            # one fixed view, the mean position, where the camera stood still
+            locked = path.mean(dim=0, keepdim=True).expand_as(path)
+            smooth_path = torch.where(self._lock(first_homo_cur, height, width), locked, smooth_path)
         return corrections_from_paths(path, smooth_path, self.model, height, width)

@@ -222,6 +222,35 @@ class TestFormats:
         difference = np.abs(corrections["direct"] - corrections["chained"])
         assert difference.max() > 1e-4 and difference[:, [2, 5]].max() < 5.0  # translation column, px
 
+    def test_still_camera_lock(self, tmp_path, helpers):
+        import math
+
+        import numpy as np
+
+        from stn_stab.data.procedural import render_scene_video
+        from stn_stab.data.synthetic_video import make_unsteady_video
+
+        from .conftest import encode_clip
+
+        # a still camera, shaken from frame to frame; and the same with a pan (conftest's plain clip)
+        num = 20
+        stable = render_scene_video(num, 267, 356, torch.Generator().manual_seed(4), pan_px_per_frame=(0.0, 0.0),
+                                    zoom_amplitude=0.0)  # the scene's default gentle zoom is camera motion too
+        sign = torch.tensor([(-1.0) ** t for t in range(num)])
+        shake = torch.stack([torch.zeros(num), sign * math.radians(0.3), sign * 4.0 / 356, -sign * 3.0 / 267], dim=1)
+        frames = make_unsteady_video(stable, shake, crop_ratio=0.1).unstable
+        frames = (frames.clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1).contiguous().numpy()
+        still = encode_clip(str(tmp_path / "still.mp4"), np.ascontiguousarray(frames))
+        for flag, locked in (("auto", True), ("off", False), ("on", True)):
+            result = helpers.run_stabilize(still.path, str(tmp_path / f"{flag}.mp4"), "--still-camera", flag,
+                                           quiet=False)
+            assert result.code == 0, result.err
+            assert ("still camera: view locked" in result.out) == locked, result.out
+
+    def test_still_camera_lock_skips_a_pan(self, plain_mp4, tmp_path, helpers):
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), quiet=False)
+        assert result.code == 0 and "view locked" not in result.out, result.out
+
     def test_keyframe_interval(self, plain_mp4, tmp_path, helpers, monkeypatch):
         pairs = []
         original = MotionEstimator.estimate_pairs
@@ -416,6 +445,7 @@ class TestBadArguments:
         (["--refine", "-1"], "--refine must be >= 0"),
         (["--keyframe-interval", "0"], "--keyframe-interval must be >= 1"),
         (["--frame-cache-mb", "-1"], "--frame-cache-mb must be >= 0"),
+        (["--method", "homography-ma", "--still-camera", "on"], "cannot lock the view"),
         (["--crf", "60"], "--crf must be in [0, 51]"),
         (["--level", "-3"], "--level must be a positive number"),
         (["--device", "nonsense"], "--device nonsense"),
