@@ -37,8 +37,9 @@ TRANSFORMS_EXTENSIONS = (".json", ".csv")
 PLOT_EXTENSIONS = (".png",)
 AUTO_FILTER_METHODS = ("translation-filter", "homography-filter")
 IMPORT_SWITCH_INTERVAL_S = 0.0002  # GIL switch interval while torch loads beside the decoding thread
-#: decoded frames kept for the render pass: 10 s of 720p is ~420 MB (see stn_stab.io.frame_cache)
-DEFAULT_FRAME_CACHE_MB = 512
+#: decoded frames kept for the render pass (stn_stab.io.frame_cache): off by default, so that the peak memory is
+#: the same for every length (10 s of 720p needs ~420 MB and saves ~0.3 s of ~6.5 s)
+DEFAULT_FRAME_CACHE_MB = 0
 
 
 class StabilizeError(Exception):
@@ -80,8 +81,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"({DEFAULT_KEYFRAME_INTERVAL})")
     parser.add_argument("--frame-cache-mb", type=int, default=DEFAULT_FRAME_CACHE_MB,
                         help="memory for keeping the decoded frames between the two passes: a video that fits is "
-                             "decoded once (a 720p clip of up to ~12 s by default); a longer one is decoded twice "
-                             f"and memory stays bounded. 0: always decode twice ({DEFAULT_FRAME_CACHE_MB})")
+                             "decoded once (512: a 720p clip of up to ~12 s, ~5 %% faster); a longer one is decoded "
+                             f"twice and memory stays bounded. 0: always decode twice ({DEFAULT_FRAME_CACHE_MB})")
     parser.add_argument("--crf", type=int, default=18, help="H.264 quality, 0-51, lower is better (18)")
     parser.add_argument("--transforms", default=None, help="write per-frame transforms to this .json or .csv")
     parser.add_argument("--plot", default=None, help="write a camera-path plot (raw vs smoothed) to this .png")
