@@ -36,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", default=None)
     parser.add_argument("--keyframe-interval", type=int, default=DEFAULT_KEYFRAME_INTERVAL,
                         help=f"as for `stabilize` ({DEFAULT_KEYFRAME_INTERVAL})")
+    parser.add_argument("--still-camera", default="auto", choices=["auto", "on", "off"],
+                        help="*-filter methods: the view lock, as `stabilize --still-camera` (auto)")
     parser.add_argument("--frames", type=int, default=60, help=".pt2 only: clip length T it accepts (60)")
     parser.add_argument("--size", default="640x360", help=".pt2 only: frame size WxH it accepts (640x360)")
 
@@ -44,10 +46,11 @@ def export_scripted(path: str, method: str = DEFAULT_METHOD, filter_name: Option
                     level: Optional[float] = None, fps: float = 30.0, crop_ratio: float = 0.1,
                     refine_iterations: int = 0, weights: Optional[str] = None,
                     lag_motion: str = DEFAULT_LAG_MOTION,
-                    keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL) -> torch.jit.ScriptModule:
+                    keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL,
+                    still_camera: str = "auto") -> torch.jit.ScriptModule:
     """Script the named stabiliser and save it to ``path`` (atomically). Returns the scripted module."""
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
-                    keyframe_interval)
+                    keyframe_interval, still_camera)
     scripted = torch.jit.script(module)
     tmp = path + ".tmp"
     scripted.save(tmp)
@@ -59,7 +62,8 @@ def export_program(path: str, num_frames: int, height: int, width: int, method: 
                    filter_name: Optional[str] = None, level: Optional[float] = None, fps: float = 30.0,
                    crop_ratio: float = 0.1, refine_iterations: int = 0,
                    weights: Optional[str] = None, lag_motion: str = DEFAULT_LAG_MOTION,
-                   keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL) -> torch.export.ExportedProgram:
+                   keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL,
+                   still_camera: str = "auto") -> torch.export.ExportedProgram:
     """``torch.export`` the named stabiliser for clips ``(num_frames, 3, height, width)``; save it to ``path``.
 
     Returns:
@@ -70,7 +74,7 @@ def export_program(path: str, num_frames: int, height: int, width: int, method: 
     if height < 2 or width < 2:
         raise ValueError(f"--size must be at least 2x2, got {width}x{height}")
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
-                    keyframe_interval)
+                    keyframe_interval, still_camera)
     example = torch.rand(num_frames, 3, height, width, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
         program = torch.export.export(module, (example,), strict=False)
@@ -82,14 +86,14 @@ def export_program(path: str, num_frames: int, height: int, width: int, method: 
 
 def _build(path: str, method: str, filter_name: Optional[str], level: Optional[float], fps: float,
            crop_ratio: float, refine_iterations: int, weights: Optional[str], lag_motion: str,
-           keyframe_interval: int) -> StabilizerModule:
+           keyframe_interval: int, still_camera: str) -> StabilizerModule:
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):  # before the weights are loaded and the graph compiled
         raise FileNotFoundError(f"output folder does not exist: {folder}")
     estimator = MotionEstimator.pretrained(refine_iterations=refine_iterations, weights=weights,
                                            full_frame=uses_full_frame(method), keyframe_interval=keyframe_interval)
     module = build_stabilizer(method, filter_name, level, fps=fps, estimator=estimator, crop_ratio=crop_ratio,
-                              lag_motion=lag_motion)
+                              lag_motion=lag_motion, still_camera=still_camera)
     return module.eval()
 
 
@@ -103,7 +107,7 @@ def parse_size(text: str) -> Tuple[int, int]:
 
 def run(args: argparse.Namespace) -> int:
     options = (args.method, args.filter_name, args.level, args.fps, args.crop, args.refine, args.weights,
-               args.lag_motion, args.keyframe_interval)
+               args.lag_motion, args.keyframe_interval, args.still_camera)
     try:
         if args.output.lower().endswith(".pt2"):
             height, width = parse_size(args.size)

@@ -180,6 +180,20 @@ class TestExportCommand:
         with torch.no_grad(), torch.jit.optimized_execution(False):
             torch.testing.assert_close(loaded(video), module(video), atol=1e-4, rtol=0.0)
 
+    @pytest.mark.parametrize("still_camera", ["on", "off"])
+    def test_cli_still_camera(self, tmp_path, still_camera):
+        path = str(tmp_path / f"still_{still_camera}.pt")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            assert main(["export", "-o", path, "--method", "translation-filter", "--still-camera", still_camera]) == 0
+            loaded = torch.jit.load(path)
+        assert loaded.planner.still_camera == still_camera
+        video = clip(4)
+        module = build_stabilizer("translation-filter", estimator=MotionEstimator.pretrained(full_frame=False),
+                                  still_camera=still_camera).eval()
+        with torch.no_grad(), torch.jit.optimized_execution(False):
+            torch.testing.assert_close(loaded(video), module(video), atol=1e-4, rtol=0.0)
+
     def test_cli_program(self, tmp_path, capsys):
         path = str(tmp_path / "stabilizer.pt2")
         assert main(["export", "-o", path, "--frames", "5", "--size", "80x60"]) == 0
