@@ -17,8 +17,9 @@ Building a causal system:
 * ``build_online("translation-ewma")`` (Ch. 6), ``"homography-ma"`` (Ch. 5), their ``-dual`` forms and
   ``"translation-mvi"`` (Eq. 2.2) are causal as they are;
 * the ``*-filter`` methods (Ch. 7) with ``filter_name`` ``"kalman"`` (the default here), ``"ewma"``,
-  ``"moving_average"`` or ``"butterworth"``, without the offline path detrending (its trend line ends at
-  the last frame). ``build_smoother("butterworth")`` is zero-phase (it needs the future), so
+  ``"moving_average"`` or ``"butterworth"``, without the offline path detrending (its least-squares trend
+  line depends on every frame) and the still-camera lock (the mean of every frame).
+  ``build_smoother("butterworth")`` is zero-phase (it needs the future), so
   :func:`build_online` swaps in ``Butterworth(zero_phase=False)``; by hand::
 
       module = build_stabilizer("translation-filter", "butterworth")
@@ -71,7 +72,7 @@ def check_causal(planner: nn.Module) -> None:
     if isinstance(planner, PathSmoothingPlanner):
         if planner.detrend:
             raise ValueError("online stabilisation needs PathSmoothingPlanner(detrend=False): the trend line "
-                             "runs to the path's last sample, which is in the future")
+                             "is fitted to the whole path, which is in the future")
         problem = causal_smoother_problem(planner.smoother)
         if problem is None:
             return

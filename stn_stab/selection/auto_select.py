@@ -3,7 +3,8 @@ r"""Choose the filter and level per video without ground truth, from the estimat
 The thesis (Sec. 7.2) picks the filter-level by Stab (Eq. 7.1), which needs the ground truth for D_f, and
 leaves a per-video automatic choice to future work. This module predicts Stab without ground truth:
 
-* **D_f from the path's spectrum.** The raw path (detrended by its end-point line, as the planner does) is
+* **D_f from the path's spectrum.** The raw path (detrended by its end-point line, so that its periodogram sees
+  no jump at the ends; the planner itself now detrends by the least-squares line) is
   ``x = x_int + x_jit``: intended motion plus jitter. Jitter is taken as white with a floor ``S_jit`` measured in
   the band above ``jitter_hz`` (2 Hz: hand-held jitter is 2-10 Hz, intended camera motion below 1 Hz; see
   :mod:`stn_stab.smoothing.units`) as the median periodogram bin divided by ``ln 2`` (the median of an exponential
