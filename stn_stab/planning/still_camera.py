@@ -10,16 +10,14 @@ intended motion (carphone: 0.820 -> 0.736), so the lock needs a path that stays 
 Largest deviation of the smoothed similarity path from its mean, on those clips (x, y as % of width / height,
 angle, scale):
 
-==========================  ======  ======  ========  =======
-clip                        x       y       angle     scale
-==========================  ======  ======  ========  =======
-procedural still            0.24 %  0.40 %  0.15 deg  0.24 %
-bikes frame, still          0.54 %  0.73 %  0.19 deg  0.47 %
-carphone frame, still       0.54 %  0.49 %  0.16 deg  0.29 %
-carphone (hand-held, car)   1.53 %  0.69 %  0.66 deg  1.50 %
-bikes (follows riders)      3.53 %  5.55 %  3.68 deg  5.86 %
-procedural pans             >= 4 %  >= 7 %
-==========================  ======  ======  ========  =======
+| clip | x | y | angle | scale |
+|:---|---:|---:|---:|---:|
+| procedural still | 0.24 % | 0.40 % | 0.15 deg | 0.24 % |
+| bikes frame, still | 0.54 % | 0.73 % | 0.19 deg | 0.47 % |
+| carphone frame, still | 0.54 % | 0.49 % | 0.16 deg | 0.29 % |
+| carphone (hand-held, car) | 1.53 % | 0.69 % | 0.66 deg | 1.50 % |
+| bikes (follows riders) | 3.53 % | 5.55 % | 3.68 deg | 5.86 % |
+| procedural pans | >= 4 % | >= 7 % | | |
 
 The thresholds below sit between the still and the moving clips in every column but y, and a clip is still only
 when all four deviations are within them.
