@@ -188,3 +188,5 @@ class TestStabilizerModule:
     def test_describe(self):
         text = describe(tiny_module())
         assert text.startswith("PathSmoothingPlanner(") and "warp" in text and "crop 0.1" in text
+        # the path filter and its settings are named (the CLI's summary line)
+        assert "EWMA(" in text and "model=similarity" in text and "still_camera=off" in text

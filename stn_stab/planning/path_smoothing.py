@@ -167,6 +167,10 @@ class PathSmoothingPlanner(nn.Module):
         self.still_camera = still_camera
         self.lags = [1]
 
+    def extra_repr(self) -> str:
+        smoother = f"{type(self.smoother).__name__}({self.smoother.extra_repr()})"
+        return f"{smoother}, model={self.model}, still_camera={self.still_camera}"
+
     def _smooth(self, path: Tensor) -> Tensor:
         """``X_lpf`` ``(T, P)`` of ``path`` ``(T, P)``: :func:`smooth_detrended`'s steps with ``detrend`` (TorchScript
         can't pass the smoother module to a function), else the filter alone."""
