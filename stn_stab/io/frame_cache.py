@@ -61,8 +61,7 @@ class FrameCache:
             size = frame_bytes(frame)
             expected = size * self.expected_frames if self.expected_frames and not self._frames else 0
             if self._nbytes + size > self.max_bytes or expected > self.max_bytes:
-                self._frames = []
-                self._nbytes = 0
+                self._drop()
                 self._overflowed = True
                 return
             self._frames.append(frame)
@@ -82,7 +81,16 @@ class FrameCache:
     def complete(self) -> bool:
         """Whether the cache holds the whole video and has not been taken."""
         with self._lock:
-            return self._finished and not self._overflowed and not self._taken
+            return self._holds_the_video()
+
+    def _holds_the_video(self) -> bool:
+        # with self._lock held
+        return self._finished and not self._overflowed and not self._taken
+
+    def _drop(self) -> None:
+        # with self._lock held
+        self._frames = []
+        self._nbytes = 0
 
     @property
     def nbytes(self) -> int:
@@ -99,7 +107,7 @@ class FrameCache:
             RuntimeError: the cache is not :attr:`complete` (still filling, overflowed, or taken already).
         """
         with self._lock:
-            if not (self._finished and not self._overflowed and not self._taken):
+            if not self._holds_the_video():
                 raise RuntimeError("the frame cache is not complete: decode the video instead")
             self._taken = True
             frames, self._frames, self._nbytes = self._frames, [], 0
@@ -108,8 +116,7 @@ class FrameCache:
     def clear(self) -> None:
         """Drop every kept frame (the cache is no longer complete)."""
         with self._lock:
-            self._frames = []
-            self._nbytes = 0
+            self._drop()
             self._taken = True
 
 

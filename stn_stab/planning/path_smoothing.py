@@ -92,6 +92,13 @@ def smooth_detrended(path: Tensor, smoother: nn.Module, end_pad: int) -> Tensor:
     return smooth[end_pad:end_pad + path.shape[0]] + trend
 
 
+def _check_still_camera(still_camera: str, detrend: bool) -> None:
+    if still_camera not in STILL_CAMERA_MODES:
+        raise ValueError(f"still_camera must be one of {STILL_CAMERA_MODES}, got {still_camera!r}")
+    if still_camera != "off" and not detrend:
+        raise ValueError("still_camera needs the whole path (offline): use detrend=True, or still_camera='off'")
+
+
 def plan_path_smoothing(prev_homo_cur: Tensor, smoother: nn.Module, model: str, height: int,
                         width: int, detrend: bool = True, end_pad: int = DEFAULT_END_PAD,
                         still_camera: str = "off") -> Tensor:
@@ -106,8 +113,7 @@ def plan_path_smoothing(prev_homo_cur: Tensor, smoother: nn.Module, model: str, 
     Eager-mode convenience (TorchScript can't take a module argument): :class:`PathSmoothingPlanner`
     runs the same steps.
     """
-    if still_camera not in STILL_CAMERA_MODES:
-        raise ValueError(f"still_camera must be one of {STILL_CAMERA_MODES}, got {still_camera!r}")
+    _check_still_camera(still_camera, detrend)
 
     def smooth(path: Tensor) -> Tensor:
         return smooth_detrended(path, smoother, end_pad) if detrend else smoother(path.unsqueeze(0)).squeeze(0)
@@ -156,10 +162,7 @@ class PathSmoothingPlanner(nn.Module):
             raise ValueError(f"model must be one of {PATH_MODELS}, got {model!r}")
         if isinstance(end_pad, bool) or not isinstance(end_pad, int) or end_pad < 0:
             raise ValueError(f"end_pad must be an int >= 0, got {end_pad!r}")
-        if still_camera not in STILL_CAMERA_MODES:
-            raise ValueError(f"still_camera must be one of {STILL_CAMERA_MODES}, got {still_camera!r}")
-        if still_camera != "off" and not detrend:
-            raise ValueError("still_camera needs the whole path (offline): use detrend=True, or still_camera='off'")
+        _check_still_camera(still_camera, detrend)
         self.smoother = smoother
         self.model = model
         self.detrend = detrend
