@@ -138,3 +138,6 @@ class TestViewLock:
             PathSmoothingPlanner(smoother, detrend=False, still_camera="auto")
         with pytest.raises(ValueError, match="still_camera must be one of"):
             plan_path_smoothing(torch.eye(3)[None], smoother, "similarity", HEIGHT, WIDTH, still_camera="x")
+        with pytest.raises(ValueError, match="offline"):
+            plan_path_smoothing(torch.eye(3)[None], smoother, "similarity", HEIGHT, WIDTH, detrend=False,
+                                still_camera="on")
