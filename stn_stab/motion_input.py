@@ -1,5 +1,5 @@
 """What the motion pass reads, and reading it ahead: the luma plane shrunk by an integer factor, decoded in a
-thread of its own, with the decoded frames kept for the render pass when they fit a budget.
+thread of its own, with the last decoded frames that fit a budget kept for the render pass.
 
 Torch-free (PyAV, numpy, OpenCV), so the command line starts it before torch has loaded: ``import torch``
 takes 1.4-1.8 s of a 2-core machine's time while the other core would idle, and a 10 s 720p clip decodes in
@@ -16,6 +16,10 @@ from stn_stab.io.probe import VideoInfo, probe_video
 #: frames decoded ahead at most: enough to hold a 10 s clip, so that its decoding ends while torch loads. About
 #: 100 KB each for 720p shrunk by 3 (30 MB), at most ~460 KB for a frame just too small to shrink (140 MB).
 MOTION_AHEAD_FRAMES = 320
+
+#: frames per batch of the motion pass at least: its frames are small (a 720p frame shrunk by 3 is ~100 KB), and
+#: fewer, larger batches cut the network's and the refinement's per-call overhead
+MOTION_BATCH_FRAMES = 32
 
 
 def motion_shrink_factor(height: int, width: int, min_height: int = 240, min_width: int = 320) -> int:
@@ -43,8 +47,8 @@ class MotionInput:
     """The motion pass's frames, decoded ahead in a daemon thread from construction on.
 
     Iterate over :attr:`frames` (``(image, pts)`` as :class:`~stn_stab.io.decoding.FrameDecoder` gives) once;
-    :meth:`close` stops the thread (also usable as a context manager). With ``cache_bytes``, the decoded frames
-    are also kept in :attr:`cache` while they fit, so that the render pass need not decode them again.
+    :meth:`close` stops the thread (also usable as a context manager). With ``cache_bytes``, the last decoded
+    frames that fit are also kept in :attr:`cache`, so that the render pass need not decode them again.
 
     Args:
         decoder: usually :func:`motion_decoder`.
@@ -54,8 +58,7 @@ class MotionInput:
 
     def __init__(self, decoder: FrameDecoder, ahead: int = MOTION_AHEAD_FRAMES, cache_bytes: int = 0) -> None:
         self.decoder = decoder
-        expected = decoder.info.num_frames if decoder.config.max_frames is None else None
-        self.cache: Optional[FrameCache] = FrameCache(cache_bytes, expected) if cache_bytes > 0 else None
+        self.cache: Optional[FrameCache] = FrameCache(cache_bytes) if cache_bytes > 0 else None
         self.frames = Prefetcher(decoder.decode(self.cache), depth=ahead)
 
     @classmethod
@@ -71,7 +74,8 @@ class MotionInput:
             return None
 
     def decoded_frames(self) -> Optional[FrameCache]:
-        """The cache, when it holds every frame of the video (the motion pass has read them all); else ``None``."""
+        """The cache, once the motion pass has read the whole video (it holds the video's last frames that fitted;
+        :meth:`~stn_stab.io.decoding.FrameDecoder.replay` decodes the others); else ``None``."""
         return self.cache if self.cache is not None and self.cache.complete else None
 
     @property

@@ -66,18 +66,20 @@ class TestMotionInput:
             assert ahead.decoded_frames() is None  # not before the motion pass has read everything
             got = [image.copy() for image, _ in ahead.frames]
             cache = ahead.decoded_frames()
-        assert cache is not None and len(cache) == len(got) == 12
+        assert cache is not None and len(cache) == len(got) == 12 and cache.first_index == 0
         renderer = FrameDecoder(clip_720p, "yuv420p")
-        assert all(np.array_equal(a, b) for (a, _), (b, _) in zip(renderer.convert(cache.take()), renderer,
-                                                                   strict=True))
+        assert all(np.array_equal(a, b) for (a, _), (b, _) in zip(renderer.replay(cache), renderer, strict=True))
 
-    def test_no_cache_by_default_or_when_too_small(self, clip_720p):
+    def test_no_cache_by_default_and_the_last_frames_when_small(self, clip_720p):
         with MotionInput(motion_decoder(clip_720p)) as ahead:
             list(ahead.frames)
             assert ahead.cache is None and ahead.decoded_frames() is None
-        with MotionInput(motion_decoder(clip_720p), cache_bytes=2 ** 20) as ahead:  # 12 frames need ~17 MB
+        with MotionInput(motion_decoder(clip_720p), cache_bytes=5 * 2 ** 20) as ahead:  # 12 frames need ~17 MB
             list(ahead.frames)
-            assert ahead.cache.overflowed and ahead.decoded_frames() is None
+            cache = ahead.decoded_frames()
+        assert cache is not None and len(cache) == 3 and cache.first_index == 9  # 1.4 MB each
+        renderer = FrameDecoder(clip_720p, "yuv420p")
+        assert all(np.array_equal(a, b) for (a, _), (b, _) in zip(renderer.replay(cache), renderer, strict=True))
 
     def test_start_is_quiet_about_bad_input(self, tmp_path):
         assert MotionInput.start(str(tmp_path / "missing.mp4")) is None

@@ -22,7 +22,7 @@ from typing import List, Optional
 
 from stn_stab.cli._command import run_reporting_errors
 from stn_stab.io.errors import VideoError
-from stn_stab.motion_input import MotionInput
+from stn_stab.motion_input import MOTION_BATCH_FRAMES, MotionInput
 from stn_stab.system_names import (
     DEFAULT_KEYFRAME_INTERVAL,
     DEFAULT_LAG_MOTION,
@@ -37,9 +37,10 @@ TRANSFORMS_EXTENSIONS = (".json", ".csv")
 PLOT_EXTENSIONS = (".png",)
 AUTO_FILTER_METHODS = ("translation-filter", "homography-filter")
 IMPORT_SWITCH_INTERVAL_S = 0.0002  # GIL switch interval while torch loads beside the decoding thread
-#: decoded frames kept for the render pass (stn_stab.io.frame_cache): off by default, so that the peak memory is
-#: the same for every length (10 s of 720p needs ~420 MB and saves ~0.3 s of ~6.5 s)
-DEFAULT_FRAME_CACHE_MB = 0
+#: the motion pass's last decoded frames kept for the render pass (stn_stab.io.frame_cache), in MB: the render
+#: pass need not decode those again. A fixed budget: the peak memory is the same for every length above ~9 s of
+#: 720p (278 of its frames), and a 10 s 720p clip renders ~0.4 s sooner.
+DEFAULT_FRAME_CACHE_MB = 384
 
 
 class StabilizeError(Exception):
@@ -66,7 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"({DEFAULT_LAG_MOTION})")
     parser.add_argument("--crop", type=float, default=0.1, help="border crop ratio, both sides together (0.1)")
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1, ... (cpu)")
-    parser.add_argument("--batch-size", type=int, default=8, help="frames decoded per batch (8)")
+    parser.add_argument("--batch-size", type=int, default=8,
+                        help="frames per batch of the render pass (8); the motion pass reads its small frames in "
+                             f"batches of at least {MOTION_BATCH_FRAMES}")
     parser.add_argument("--refine", type=int, default=0, help="network refinement steps per pair (0: measured no gain)")
     parser.add_argument("--weights", default=None, help="localisation weights (default: the shipped ones)")
     parser.add_argument("--full-frame", default="auto", choices=["auto", "on", "off"],
@@ -80,9 +83,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "previous frame, so that errors do not add up along the path; 1: frame to frame "
                              f"({DEFAULT_KEYFRAME_INTERVAL})")
     parser.add_argument("--frame-cache-mb", type=int, default=DEFAULT_FRAME_CACHE_MB,
-                        help="memory for keeping the decoded frames between the two passes: a video that fits is "
-                             "decoded once (512: a 720p clip of up to ~12 s, ~5 %% faster); a longer one is decoded "
-                             f"twice and memory stays bounded. 0: always decode twice ({DEFAULT_FRAME_CACHE_MB})")
+                        help="memory for keeping the motion pass's last decoded frames for the render pass, which "
+                             "then decodes only the frames before them (384: the last ~9 s of a 720p video, ~4 s of "
+                             "a 1080p one); memory stays bounded. 0: decode everything twice "
+                             f"({DEFAULT_FRAME_CACHE_MB})")
     parser.add_argument("--crf", type=int, default=18, help="H.264 quality, 0-51, lower is better (18)")
     parser.add_argument("--transforms", default=None, help="write per-frame transforms to this .json or .csv")
     parser.add_argument("--plot", default=None, help="write a camera-path plot (raw vs smoothed) to this .png")

@@ -23,7 +23,7 @@ from stn_stab.io.paths import check_writable_file, same_file
 from stn_stab.io.prefetch import prefetch
 from stn_stab.io.probe import ColorTags, VideoInfo
 from stn_stab.motion.estimator import MotionEstimator
-from stn_stab.motion_input import MotionInput, motion_decoder
+from stn_stab.motion_input import MOTION_BATCH_FRAMES, MotionInput, motion_decoder
 from stn_stab.planning import PathSmoothingPlanner
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
 from stn_stab.stabilizer import StabilizerModule, describe
@@ -255,8 +255,8 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
 
     Returns:
         A summary dict (frames, sizes, system, audio, replaced estimates, `locked_view`: whether the still-camera
-        lock was used, and `decoded_once`: whether the
-        render pass used the frames the motion pass kept, `--frame-cache-mb`, instead of decoding again).
+        lock was used, and `frames_reused`: how many of the last frames the render pass took from the motion
+        pass's frame cache, `--frame-cache-mb`, instead of decoding them again).
 
     Raises:
         StabilizeError, VideoError, OSError: bad arguments or input, an unusable output path; nothing has
@@ -301,13 +301,15 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
         motion_input = MotionInput(decoder, cache_bytes=frame_cache_bytes(args))
     with motion_input, _progress(info.num_frames, "1/2 motion", show) as bar:
         shrink = decoder.config.shrink
-        reader = VideoReader(args.input, device=device, batch_size=args.batch_size, pixel_format="luma",
-                             shrink=shrink, decode_threads=decoder.config.decode_threads, info=info)
+        reader = VideoReader(args.input, device=device, batch_size=max(args.batch_size, MOTION_BATCH_FRAMES),
+                             pixel_format="luma", shrink=shrink, decode_threads=decoder.config.decode_threads,
+                             info=info)
         batches = _cores_after_decoding(reader.batches_from(motion_input.frames), motion_input, device)
         motion = estimate_stream(_frames_of(batches, pts), estimator, module.lags(), on_batch=bar.update,
                                  shrink=shrink)
-    # the frames the motion pass decoded, when they all fitted the cache: the render pass converts them
+    # the last frames the motion pass decoded, as many as fitted the cache: the render pass converts them
     decoded = motion_input.decoded_frames()
+    frames_reused = len(decoded) if decoded is not None else 0
     num_frames = motion.past_homo_cur.shape[0]
     if num_frames < 2:
         raise StabilizeError(f"{args.input}: only {num_frames} decodable frame(s); need at least 2")
@@ -373,7 +375,8 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
                 write = writer.write_yuv420 if planar else writer.write
                 black = 0 if color is not None and color.full_range else 16
                 start = 0
-                source = reader if decoded is None else reader.batches_from(reader.decoder.convert(decoded.take()))
+                # the frames the motion pass kept are converted, only those before them decoded again
+                source = reader if decoded is None else reader.batches_from(reader.decoder.replay(decoded))
                 # the next batches are decoded (or converted) in a thread while this one is rendered and encoded
                 frames = _frames_of(prefetch(source, depth=2))
                 for rendered in render_stream(frames, module, corrections, black_level=black):
@@ -388,6 +391,6 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
     return {"frames": num_frames, "size_in": (info.width, info.height), "size_out": (out_w, out_h),
             "system": describe(module) + (f", filter {chosen_filter} (auto)" if chosen_filter else ""),
             "filter": chosen_filter, "audio": writer.has_audio, "replaced": motion.num_replaced,
-            "decoded_once": decoded is not None, "locked_view": locked_view}
+            "frames_reused": frames_reused, "locked_view": locked_view}
 
 

@@ -5,6 +5,7 @@ PyAV, numpy and OpenCV, so it can start before torch has loaded (the CLI's motio
 :mod:`stn_stab.motion_input`).
 """
 
+import itertools
 import math
 import numbers
 import os
@@ -101,22 +102,18 @@ class FrameDecoder:
         return self.decode()
 
     def decode(self, cache: Optional["FrameCache"] = None) -> Iterator[Tuple[np.ndarray, int]]:
-        """Decode the file (``iter(decoder)`` is ``decoder.decode()``), keeping each frame in ``cache`` if given.
+        """Decode the file (``iter(decoder)`` is ``decoder.decode()``), giving each frame to ``cache`` if given.
 
         The cache is finished (:meth:`~stn_stab.io.frame_cache.FrameCache.finish`) when the decoding ends
-        without an error (all frames, or ``max_frames``), so that :meth:`convert` of its frames gives this
-        iteration's images again without decoding.
+        without an error (all frames, or ``max_frames``), so that :meth:`replay` gives this iteration's images
+        again, decoding only the frames the cache did not keep.
         """
-        container = open_input(self.config.path)
+        limit = self.config.max_frames if self.config.max_frames is not None else math.inf
+        index = 0
+        previous: Optional[int] = None
+        frames = self._file_frames()
         try:
-            stream = select_video_stream(container, self.config.path)
-            stream.thread_type = "AUTO"
-            if self.config.decode_threads:
-                stream.codec_context.thread_count = self.config.decode_threads
-            limit = self.config.max_frames if self.config.max_frames is not None else math.inf
-            index = 0
-            previous: Optional[int] = None
-            for frame in self._decoded_frames(container, stream):
+            for frame in frames:
                 if cache is not None:
                     cache.add(frame)
                 # Frames are rescaled to the first frame's size should the resolution change mid-stream.
@@ -125,26 +122,63 @@ class FrameDecoder:
                 index += 1
                 if index >= limit:
                     break
-            if cache is not None:
-                cache.finish()
-            if index < min(limit, self.info.num_frames) and self.info.frame_count_source == "container":
-                # A file cut at a packet boundary just ends early; MP4 edit lists can also cause this.
-                warnings.warn(
-                    f"{self.config.path}: the video ended after {index} of the {self.info.num_frames} frames its "
-                    "header states (truncated file?)",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
         finally:
-            container.close()
+            frames.close()  # closes the file now, not when the generator is collected
+        if cache is not None:
+            cache.finish()
+        if index < min(limit, self.info.num_frames) and self.info.frame_count_source == "container":
+            # A file cut at a packet boundary just ends early; MP4 edit lists can also cause this.
+            warnings.warn(
+                f"{self.config.path}: the video ended after {index} of the {self.info.num_frames} frames its "
+                "header states (truncated file?)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
 
     def convert(self, frames: Iterable["av.VideoFrame"]) -> Iterator[Tuple[np.ndarray, int]]:
-        """``(image, pts)`` of frames decoded already (a :class:`~stn_stab.io.frame_cache.FrameCache`'s), as
-        iterating would give them: the same conversion and timestamps, without opening the file."""
+        """``(image, pts)`` of a video's frames decoded already, from its first frame on, as iterating would
+        give them: the same conversion and timestamps, without opening the file."""
         previous: Optional[int] = None
         for index, frame in enumerate(frames):
             previous = self._frame_pts(frame, previous, index)
             yield self._frame_array(frame), previous
+
+    def replay(self, cache: "FrameCache") -> Iterator[Tuple[np.ndarray, int]]:
+        """The images a decoding that filled ``cache`` gave (in this decoder's format), again: the frames before
+        the kept ones decoded anew (no seeking: the decoding stops where the kept frames begin), the kept ones
+        converted. Takes the cache's frames (:meth:`~stn_stab.io.frame_cache.FrameCache.take`).
+
+        Raises:
+            RuntimeError: ``cache`` is not complete.
+            CorruptVideoError: the file now gives fewer frames than the decoding that filled the cache.
+        """
+        first, kept = cache.take()
+        return self.convert(itertools.chain(self._head_frames(first), kept))
+
+    def _head_frames(self, count: int) -> Iterator["av.VideoFrame"]:
+        if count == 0:
+            return
+        frames = self._file_frames()
+        try:
+            for index, frame in enumerate(frames, start=1):
+                yield frame
+                if index == count:
+                    return
+        finally:
+            frames.close()  # closes the file now, not when the generator is collected
+        raise CorruptVideoError(f"{self.config.path}: the video gave fewer frames than when it was first decoded")
+
+    def _file_frames(self) -> Iterator["av.VideoFrame"]:
+        """The file's decoded frames in presentation order (the container is open while this runs)."""
+        container = open_input(self.config.path)
+        try:
+            stream = select_video_stream(container, self.config.path)
+            stream.thread_type = "AUTO"
+            if self.config.decode_threads:
+                stream.codec_context.thread_count = self.config.decode_threads
+            yield from self._decoded_frames(container, stream)
+        finally:
+            container.close()
 
     def _decoded_frames(self, container: "av.container.InputContainer", stream) -> Iterator["av.VideoFrame"]:
         """Decoded frames in presentation order; damaged data becomes :class:`CorruptVideoError`.

@@ -1,15 +1,18 @@
-"""Decoded frames kept between two passes over a video, up to a memory budget (PyAV; no torch).
+"""The last decoded frames of one pass over a video, kept for the next pass within a memory budget (PyAV; no torch).
 
 The CLI reads its input twice: the motion pass, then the render pass. Decoding a 720p H.264 frame costs about
 3 ms of a core, so a short clip's second decode is ~0.9 s of a 10 s 720p clip's ~6.5 s on 2 cores. The
 motion pass's decoder can instead keep each decoded :class:`av.VideoFrame` (its buffers are reference-counted:
-keeping one copies nothing) and the render pass converts those. A video that does not fit the budget is
-decoded twice as before: the cache drops everything the moment it would exceed ``max_bytes``, so memory is
-bounded by the budget whatever the video's length.
+keeping one copies nothing). The cache keeps the *last* frames that fit the budget, dropping the oldest as new
+ones arrive. The render pass then decodes only the frames before those again and converts the kept ones
+(:meth:`~stn_stab.io.decoding.FrameDecoder.replay`), with no seeking: it stops decoding where the kept frames
+begin. A video that fits is decoded once; a longer one saves the decoding of its last ``max_bytes`` of frames.
+The memory held is the budget (or the whole video, if smaller) whatever the video's length.
 """
 
+import collections
 import threading
-from typing import Iterator, List, Optional
+from typing import Deque, Iterator, Tuple
 
 import av
 
@@ -22,50 +25,43 @@ def frame_bytes(frame: "av.VideoFrame") -> int:
 
 
 class FrameCache:
-    """Decoded frames of one pass, kept while their planes fit in ``max_bytes`` together.
+    """The last decoded frames of one pass whose planes fit in ``max_bytes`` together.
 
     The decoding pass gives every frame in order to :meth:`add` and calls :meth:`finish` when it has decoded the
-    whole video; a later pass that finds the cache :attr:`complete` takes the frames (:meth:`take`) instead of
-    decoding them again. Adding a frame that would exceed the budget drops every kept frame (their memory is freed when
-    nothing else holds them) and the cache stays empty from then on: :attr:`overflowed`.
+    whole video. Each added frame that does not fit pushes out the oldest kept ones, so the cache holds frames
+    :attr:`first_index` .. end of the video. A later pass that finds the cache :attr:`complete` decodes frames
+    ``0 .. first_index - 1`` and takes the rest (:meth:`take`) instead of decoding them again.
 
     ``add`` / ``finish`` (the decoding thread) and ``complete`` / ``take`` (the consumer) may run in different
     threads.
 
-    With ``expected_frames`` (the header's frame count), a video whose first frame says that it will not fit
-    is not kept at all: a long video then holds no memory for a cache that would overflow anyway.
-
     Args:
         max_bytes: the budget; 0 keeps nothing.
-        expected_frames: the video's frame count as far as it is known (``None``: unknown).
 
     Raises:
-        TypeError, ValueError: ``max_bytes`` is not an int >= 0, ``expected_frames`` not an int >= 0.
+        TypeError, ValueError: ``max_bytes`` is not an int >= 0.
     """
 
-    def __init__(self, max_bytes: int, expected_frames: Optional[int] = None) -> None:
+    def __init__(self, max_bytes: int) -> None:
         self.max_bytes = check_int("max_bytes", max_bytes, 0)
-        self.expected_frames = None if expected_frames is None else check_int("expected_frames", expected_frames, 0)
-        self._frames: List[av.VideoFrame] = []
+        self._frames: Deque[Tuple[av.VideoFrame, int]] = collections.deque()  # (frame, its bytes)
         self._nbytes = 0
-        self._overflowed = False
+        self._added = 0
         self._finished = False
         self._taken = False
         self._lock = threading.Lock()
 
     def add(self, frame: "av.VideoFrame") -> None:
-        """Keep ``frame``, the next frame of the video, or overflow."""
+        """Keep ``frame``, the next frame of the video, pushing out the oldest frames it has no room for."""
         with self._lock:
-            if self._overflowed or self._finished:
+            if self._finished or self._taken:
                 return
+            self._added += 1
             size = frame_bytes(frame)
-            expected = size * self.expected_frames if self.expected_frames and not self._frames else 0
-            if self._nbytes + size > self.max_bytes or expected > self.max_bytes:
-                self._drop()
-                self._overflowed = True
-                return
-            self._frames.append(frame)
+            self._frames.append((frame, size))
             self._nbytes += size
+            while self._nbytes > self.max_bytes:
+                self._nbytes -= self._frames.popleft()[1]  # the oldest is freed when nothing else holds it
 
     def finish(self) -> None:
         """Say that every frame of the video has been added."""
@@ -73,24 +69,16 @@ class FrameCache:
             self._finished = True
 
     @property
-    def overflowed(self) -> bool:
-        """Whether the frames exceeded the budget (nothing is kept then)."""
-        return self._overflowed
+    def first_index(self) -> int:
+        """Index in the video of the first kept frame: the frames before it were pushed out (or never fitted)."""
+        with self._lock:
+            return self._added - len(self._frames)
 
     @property
     def complete(self) -> bool:
-        """Whether the cache holds the whole video and has not been taken."""
+        """Whether the whole video has been added (its tail is kept) and the frames have not been taken."""
         with self._lock:
-            return self._holds_the_video()
-
-    def _holds_the_video(self) -> bool:
-        # with self._lock held
-        return self._finished and not self._overflowed and not self._taken
-
-    def _drop(self) -> None:
-        # with self._lock held
-        self._frames = []
-        self._nbytes = 0
+            return self._finished and not self._taken
 
     @property
     def nbytes(self) -> int:
@@ -100,29 +88,33 @@ class FrameCache:
     def __len__(self) -> int:
         return len(self._frames)
 
-    def take(self) -> Iterator["av.VideoFrame"]:
-        """Hand the frames over in order, once: each is released by the cache as it is yielded.
+    def take(self) -> Tuple[int, Iterator["av.VideoFrame"]]:
+        """Hand the kept frames over in order, once: each is released by the cache as it is yielded.
+
+        Returns:
+            :attr:`first_index` and the kept frames, the video's frames from that index to its end.
 
         Raises:
-            RuntimeError: the cache is not :attr:`complete` (still filling, overflowed, or taken already).
+            RuntimeError: the cache is not :attr:`complete` (still filling, or taken already).
         """
         with self._lock:
-            if not self._holds_the_video():
+            if not (self._finished and not self._taken):
                 raise RuntimeError("the frame cache is not complete: decode the video instead")
             self._taken = True
-            frames, self._frames, self._nbytes = self._frames, [], 0
-        return _release_as_yielded(frames)
+            first = self._added - len(self._frames)
+            frames, self._frames, self._nbytes = self._frames, collections.deque(), 0
+        return first, _release_as_yielded(frames)
 
     def clear(self) -> None:
         """Drop every kept frame (the cache is no longer complete)."""
         with self._lock:
-            self._drop()
+            self._frames = collections.deque()
+            self._nbytes = 0
             self._taken = True
 
 
-def _release_as_yielded(frames: List["av.VideoFrame"]) -> Iterator["av.VideoFrame"]:
-    # reversed + pop: the list lets go of each frame as it is handed over, so the render pass frees the
-    # cache progressively instead of holding all of it to the end
-    frames.reverse()
+def _release_as_yielded(frames: Deque[Tuple["av.VideoFrame", int]]) -> Iterator["av.VideoFrame"]:
+    # popleft: the deque lets go of each frame as it is handed over, so the render pass frees the cache
+    # progressively instead of holding all of it to the end
     while frames:
-        yield frames.pop()
+        yield frames.popleft()[0]

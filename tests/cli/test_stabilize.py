@@ -609,8 +609,8 @@ class TestNonFiniteMotion:
         monkeypatch.setattr(MotionEstimator, "estimate_pairs", estimate_with_nan)
 
     def test_some_pairs(self, plain_mp4, tmp_path, helpers, monkeypatch):
-        # batches of 4 frames: 3 + 4 + 2 lag-1 pairs in three calls, the first pair of each is NaN
-        self.patch_nan(monkeypatch, lambda n: [0])
+        # the 10 frames are one motion batch (it reads at least 32): 9 lag-1 pairs in one call, three of them NaN
+        self.patch_nan(monkeypatch, lambda n: [0, 4, 8])
         output = str(tmp_path / "o.mp4")
         result = helpers.run_stabilize(plain_mp4.path, output, "--transforms", str(tmp_path / "t.json"))
         assert result.code == 0
@@ -668,7 +668,8 @@ class TestHelpers:
         output = str(tmp_path / "o.mp4")
         result = helpers.run_stabilize(plain_mp4.path, output)
         assert result.code == 0
-        assert result.err_lines == ["stn-stab: warning: 7 repeated or decreasing timestamp(s) moved forward by "
+        # one motion batch of the 10 frames, all stamped as its first: 9 repeats
+        assert result.err_lines == ["stn-stab: warning: 9 repeated or decreasing timestamp(s) moved forward by "
                                     "one tick"]
         pts = helpers.decoded_pts(output)
         assert len(pts) == plain_mp4.num_frames and pts == sorted(set(pts))
@@ -706,30 +707,41 @@ class TestMotionInputHandOver:
         assert not other.frames._thread.is_alive()  # closed, not left running
 
 
-    def test_frames_that_fit_are_decoded_once(self, full_mp4, tmp_path, monkeypatch):
+    def test_the_render_pass_reuses_the_frames_kept(self, full_mp4, tmp_path, monkeypatch):
         import av
         import numpy as np
 
         import stn_stab.io.decoding as decoding
+        from stn_stab.io.frame_cache import frame_bytes
 
+        with av.open(full_mp4.path) as container:
+            one = frame_bytes(next(container.decode(video=0)))
         opened = []
         real_open = decoding.open_input
         monkeypatch.setattr(decoding, "open_input", lambda path: opened.append(path) or real_open(path))
         outputs = {}
-        for budget in ("512", "0"):
+        # budget -> (frames reused, decoders opened): the whole video; its last 5 frames; nothing
+        for budget, reused, opens in (("512", 12, 1), ("5 frames", 5, 2), ("0", 0, 2)):
             opened.clear()
-            outputs[budget] = str(tmp_path / f"cache_{budget}.mp4")
+            outputs[budget] = str(tmp_path / f"cache_{budget.split()[0]}.mp4")
+            megabytes = "0" if budget == "0" else "512"
+            if budget == "5 frames":  # below a megabyte at this size
+                monkeypatch.setattr(stabilize_file, "frame_cache_bytes", lambda args: 5 * one)
             summary = stabilize_file.stabilize_file(self.parsed(full_mp4.path, "-o", outputs[budget],
-                                                                "--frame-cache-mb", budget))
-            assert summary["decoded_once"] == (budget != "0")
-            assert opened.count(full_mp4.path) == (1 if budget != "0" else 2)  # the passes' decoders
-        # the same frames rendered either way (x264 may differ by rounding between runs: compare decoded pixels)
+                                                                "--frame-cache-mb", megabytes))
+            monkeypatch.undo()
+            monkeypatch.setattr(decoding, "open_input", lambda path: opened.append(path) or real_open(path))
+            assert summary["frames_reused"] == reused
+            assert opened.count(full_mp4.path) == opens  # the passes' decoders
+        # the same frames rendered every way (x264 may differ by rounding between runs: compare decoded pixels)
         decoded = {}
         for budget, path in outputs.items():
             with av.open(path) as container:
                 decoded[budget] = np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)])
-        assert decoded["512"].shape == decoded["0"].shape and decoded["0"].shape[0] == len(full_mp4.pts)
-        assert np.abs(decoded["512"].astype(int) - decoded["0"]).mean() < 0.5
+        assert decoded["0"].shape[0] == len(full_mp4.pts)
+        for budget in ("512", "5 frames"):
+            assert decoded[budget].shape == decoded["0"].shape
+            assert np.abs(decoded[budget].astype(int) - decoded["0"]).mean() < 0.5
 
     def test_the_gil_switch_interval_is_restored(self, plain_mp4, tmp_path, helpers):
         import sys

@@ -1,4 +1,4 @@
-"""FrameCache: decoded frames kept within a budget, and FrameDecoder.decode(cache) / convert."""
+"""FrameCache: the last decoded frames that fit a budget, and FrameDecoder.decode(cache) / replay."""
 
 import subprocess
 import sys
@@ -13,6 +13,11 @@ from stn_stab.io.errors import CorruptVideoError
 from stn_stab.io.frame_cache import FrameCache, frame_bytes
 
 
+def _one_frame_bytes(path: str) -> int:
+    with av.open(path) as container:
+        return frame_bytes(next(container.decode(video=0)))
+
+
 def _decoded_with(path: str, pixel_format: str, max_bytes: int, **kwargs):
     decoder = FrameDecoder(path, pixel_format, **kwargs)
     cache = FrameCache(max_bytes)
@@ -23,55 +28,70 @@ def _decoded_with(path: str, pixel_format: str, max_bytes: int, **kwargs):
 class TestFrameCache:
     def test_keeps_a_video_that_fits(self, square_mp4):
         decoder, cache, images = _decoded_with(square_mp4.path, "rgb24", 10 ** 8)
-        assert cache.complete and not cache.overflowed and len(cache) == 30 == len(images)
+        assert cache.complete and cache.first_index == 0 and len(cache) == 30 == len(images)
         # 64x48 yuv420p: 3072 + 2 * 768 bytes of pixels, plus the rows' padding
         assert cache.nbytes >= 30 * 64 * 48 * 3 // 2
 
-    def test_convert_gives_the_decoders_frames(self, vfr_mp4):
+    def test_replay_gives_the_decoders_frames(self, vfr_mp4):
         # the timestamps too: a variable frame rate's are not a multiple of anything
         for pixel_format in ("rgb24", "luma", "yuv420p"):
             decoder, cache, images = _decoded_with(vfr_mp4.path, pixel_format, 10 ** 8)
-            converted = list(decoder.convert(cache.take()))
-            assert len(converted) == len(images) == len(vfr_mp4.pts)
-            assert all(np.array_equal(a, b) and s == t for (a, s), (b, t) in zip(converted, images, strict=True))
+            replayed = list(decoder.replay(cache))
+            assert len(replayed) == len(images) == len(vfr_mp4.pts)
+            assert all(np.array_equal(a, b) and s == t for (a, s), (b, t) in zip(replayed, images, strict=True))
 
-    def test_another_conversion_of_the_same_frames(self, square_mp4):
+    def test_another_format_of_the_same_frames(self, square_mp4):
         # the motion pass decodes luma; the render pass converts the kept frames to its own format
         _, cache, _ = _decoded_with(square_mp4.path, "luma", 10 ** 8, shrink=2)
         renderer = FrameDecoder(square_mp4.path, "yuv420p")
-        converted = list(renderer.convert(cache.take()))
+        replayed = list(renderer.replay(cache))
         decoded = list(renderer)
-        assert all(np.array_equal(a, b) and s == t for (a, s), (b, t) in zip(converted, decoded, strict=True))
+        assert all(np.array_equal(a, b) and s == t for (a, s), (b, t) in zip(replayed, decoded, strict=True))
 
-    def test_overflow_drops_everything(self, square_mp4):
-        with av.open(square_mp4.path) as container:
-            one = frame_bytes(next(container.decode(video=0)))
-        decoder, cache, images = _decoded_with(square_mp4.path, "rgb24", 10 * one)
-        assert len(images) == 30  # the decoding itself is unaffected
-        assert cache.overflowed and not cache.complete and len(cache) == 0 and cache.nbytes == 0
-        with pytest.raises(RuntimeError, match="not complete"):
-            cache.take()
+    def test_keeps_the_last_frames_that_fit(self, vfr_mp4):
+        one = _one_frame_bytes(vfr_mp4.path)
+        decoder, cache, images = _decoded_with(vfr_mp4.path, "rgb24", 7 * one)
+        assert cache.complete and len(cache) == 7 and cache.first_index == len(images) - 7
+        assert cache.nbytes == 7 * one
+        # replayed: the frames before the kept ones decoded again, the kept ones converted, timestamps included
+        replayed = list(decoder.replay(cache))
+        assert all(np.array_equal(a, b) and s == t for (a, s), (b, t) in zip(replayed, images, strict=True))
+
+    def test_replay_decodes_only_the_frames_not_kept(self, square_mp4, monkeypatch):
+        one = _one_frame_bytes(square_mp4.path)
+        decoder, cache, _ = _decoded_with(square_mp4.path, "rgb24", 12 * one)
+        decoded = []
+        real = decoder._decoded_frames
+
+        def counting(container, stream):
+            for frame in real(container, stream):
+                decoded.append(frame.pts)
+                yield frame
+
+        monkeypatch.setattr(decoder, "_decoded_frames", counting)
+        assert len(list(decoder.replay(cache))) == 30
+        assert len(decoded) == 18  # the decoding stopped where the kept frames begin
 
     def test_exact_budget_fits(self, square_mp4):
         _, full, _ = _decoded_with(square_mp4.path, "rgb24", 10 ** 8)
         _, exact, _ = _decoded_with(square_mp4.path, "rgb24", full.nbytes)
         _, short, _ = _decoded_with(square_mp4.path, "rgb24", full.nbytes - 1)
-        assert exact.complete and not short.complete
-
-    def test_a_video_stated_too_long_is_not_kept_at_all(self, square_mp4):
-        _, full, _ = _decoded_with(square_mp4.path, "rgb24", 10 ** 8)
-        stated_long = FrameCache(full.nbytes, expected_frames=31)  # 31 frames of this size would not fit
-        decoder = FrameDecoder(square_mp4.path)
-        frames = decoder.decode(stated_long)
-        next(frames)
-        assert stated_long.overflowed and len(stated_long) == 0  # from the first frame on
-        frames.close()
-        stated_right = FrameCache(full.nbytes, expected_frames=30)
-        assert len(list(decoder.decode(stated_right))) == 30 and stated_right.complete
+        assert exact.first_index == 0 and short.first_index == 1 and len(short) == 29
 
     def test_zero_budget_keeps_nothing(self, square_mp4):
-        _, cache, _ = _decoded_with(square_mp4.path, "rgb24", 0)
-        assert cache.overflowed and not cache.complete
+        decoder, cache, images = _decoded_with(square_mp4.path, "rgb24", 0)
+        assert cache.complete and len(cache) == 0 and cache.first_index == 30
+        replayed = list(decoder.replay(cache))  # everything decoded again
+        assert all(np.array_equal(a, b) and s == t for (a, s), (b, t) in zip(replayed, images, strict=True))
+
+    def test_a_file_that_gives_fewer_frames_the_second_time(self, square_mp4, long_mp4):
+        # a replay must not shift frames: if the file decodes to fewer frames than before, it is an error
+        one = _one_frame_bytes(long_mp4.path)
+        long_decoder, cache, _ = _decoded_with(long_mp4.path, "gray", 10 * one)
+        assert cache.first_index == 50
+        shorter = FrameDecoder(square_mp4.path, "gray")  # 30 frames of the same size
+        with pytest.raises(CorruptVideoError, match="fewer frames"):
+            list(shorter.replay(cache))
 
     def test_unfinished_decoding_is_not_complete(self, square_mp4):
         cache = FrameCache(10 ** 8)
@@ -81,6 +101,8 @@ class TestFrameCache:
         assert len(cache) == 2 and not cache.complete
         frames.close()  # stopped early: it did not see the whole video
         assert not cache.complete
+        with pytest.raises(RuntimeError, match="not complete"):
+            cache.take()
 
     def test_failed_decoding_is_not_complete(self, corrupt_mp4):
         cache = FrameCache(10 ** 8)
@@ -95,8 +117,8 @@ class TestFrameCache:
 
     def test_take_once_and_releases(self, square_mp4):
         _, cache, _ = _decoded_with(square_mp4.path, "rgb24", 10 ** 8)
-        taken = cache.take()
-        assert not cache.complete and len(cache) == 0 and cache.nbytes == 0
+        first, taken = cache.take()
+        assert first == 0 and not cache.complete and len(cache) == 0 and cache.nbytes == 0
         assert len(list(taken)) == 30
         with pytest.raises(RuntimeError):
             cache.take()
@@ -112,15 +134,29 @@ class TestFrameCache:
         worker = threading.Thread(target=lambda: [None for _ in decoder.decode(cache)])
         worker.start()
         worker.join(30.0)
-        assert cache.complete and len(list(decoder.convert(cache.take()))) == 60
+        assert cache.complete and len(list(decoder.replay(cache))) == 60
+
+    def test_decoding_closes_the_file_when_stopped(self, square_mp4, monkeypatch):
+        import stn_stab.io.decoding as decoding
+
+        containers = []
+        real_open = decoding.open_input
+        monkeypatch.setattr(decoding, "open_input", lambda path: containers.append(real_open(path)) or containers[-1])
+        frames = FrameDecoder(square_mp4.path, max_frames=3)
+        assert len(list(frames)) == 3
+        partial = FrameDecoder(square_mp4.path).decode()
+        next(partial)
+        partial.close()
+        assert len(containers) == 2
+        for container in containers:  # a closed container refuses to demux
+            with pytest.raises(Exception):
+                next(container.demux(video=0))
 
     def test_errors(self):
         with pytest.raises(ValueError, match="max_bytes"):
             FrameCache(-1)
         with pytest.raises(TypeError, match="max_bytes"):
             FrameCache(1.5)
-        with pytest.raises(ValueError, match="expected_frames"):
-            FrameCache(10, expected_frames=-1)
 
     def test_needs_no_torch(self):
         code = "import sys; import stn_stab.io.frame_cache; sys.exit('torch' in sys.modules)"
