@@ -139,18 +139,34 @@ class TestFrameCache:
     def test_decoding_closes_the_file_when_stopped(self, square_mp4, monkeypatch):
         import stn_stab.io.decoding as decoding
 
+        class Recorded:  # the container, with its close() recorded
+            def __init__(self, container):
+                self.container, self.closed = container, False
+
+            def __getattr__(self, name):
+                return getattr(self.container, name)
+
+            def close(self):
+                self.closed = True
+                self.container.close()
+
         containers = []
         real_open = decoding.open_input
-        monkeypatch.setattr(decoding, "open_input", lambda path: containers.append(real_open(path)) or containers[-1])
-        frames = FrameDecoder(square_mp4.path, max_frames=3)
-        assert len(list(frames)) == 3
+        monkeypatch.setattr(decoding, "open_input", lambda path: containers.append(Recorded(real_open(path)))
+                            or containers[-1])
+        assert len(list(FrameDecoder(square_mp4.path, max_frames=3))) == 3  # stopped by max_frames
         partial = FrameDecoder(square_mp4.path).decode()
         next(partial)
-        partial.close()
-        assert len(containers) == 2
-        for container in containers:  # a closed container refuses to demux
-            with pytest.raises(Exception):
-                next(container.demux(video=0))
+        assert not containers[-1].closed
+        partial.close()  # stopped by its consumer
+        one = _one_frame_bytes(square_mp4.path)
+        decoder, cache, _ = _decoded_with(square_mp4.path, "rgb24", 12 * one)
+        replay = decoder.replay(cache)
+        for _ in range(18):  # the frames before the kept ones come from the file...
+            next(replay)
+        next(replay)
+        assert containers[-1].closed  # ...which is closed when the first kept frame is asked for
+        assert len(containers) == 4 and all(c.closed for c in containers)
 
     def test_errors(self):
         with pytest.raises(ValueError, match="max_bytes"):
