@@ -38,9 +38,10 @@ PLOT_EXTENSIONS = (".png",)
 AUTO_FILTER_METHODS = ("translation-filter", "homography-filter")
 IMPORT_SWITCH_INTERVAL_S = 0.0002  # GIL switch interval while torch loads beside the decoding thread
 #: the motion pass's last decoded frames kept for the render pass (stn_stab.io.frame_cache), in MB: the render
-#: pass need not decode those again. A fixed budget: the peak memory is the same for every length above ~9 s of
-#: 720p (278 of its frames), and a 10 s 720p clip renders ~0.4 s sooner.
-DEFAULT_FRAME_CACHE_MB = 384
+#: pass need not decode those again. A fixed budget, so the peak memory is the same for every length; this one
+#: keeps the peak RSS under 1.5 GB up to 1080p (1.13 GB without a cache at 1080p, 0.87 GB at 720p) and holds the
+#: last 242 frames (8 s) of a 720p video
+DEFAULT_FRAME_CACHE_MB = 320
 
 
 class StabilizeError(Exception):
@@ -84,8 +85,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"({DEFAULT_KEYFRAME_INTERVAL})")
     parser.add_argument("--frame-cache-mb", type=int, default=DEFAULT_FRAME_CACHE_MB,
                         help="memory for keeping the motion pass's last decoded frames for the render pass, which "
-                             "then decodes only the frames before them (384: the last ~9 s of a 720p video, ~4 s of "
-                             "a 1080p one); memory stays bounded. 0: decode everything twice "
+                             "then decodes only the frames before them (320: the last ~8 s of a 720p video, ~3.5 s "
+                             "of a 1080p one); memory stays bounded. 0: decode everything twice "
                              f"({DEFAULT_FRAME_CACHE_MB})")
     parser.add_argument("--crf", type=int, default=18, help="H.264 quality, 0-51, lower is better (18)")
     parser.add_argument("--transforms", default=None, help="write per-frame transforms to this .json or .csv")
