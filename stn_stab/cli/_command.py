@@ -1,10 +1,16 @@
 """What every command shares: exit codes, and turning exceptions and warnings into one-line messages."""
 
+import contextlib
+import signal
 import sys
+import threading
 import warnings
-from typing import Callable, Optional, Tuple, Type, TypeVar
+from typing import Callable, Dict, Iterator, Optional, Tuple, Type, TypeVar
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+#: signals that stop a command as Ctrl-C does (cleaning up its temporary files) instead of killing it outright
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
 
 T = TypeVar("T")
 
@@ -13,6 +19,36 @@ def one_line(err: object) -> str:
     """The message of an exception or warning on one line (its type name when it has none)."""
     text = " ".join(str(err).split())
     return text if text else type(err).__name__
+
+
+class Terminated(BaseException):
+    """A stop signal (SIGTERM, SIGHUP), raised in the main thread: like KeyboardInterrupt, it unwinds the command,
+    so that its temporary output files are deleted (a killed process would leave them behind).
+
+    A BaseException, so that no ``except Exception`` on the way swallows it.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def stop_signals_raise() -> Iterator[None]:
+    """Within the block, :data:`STOP_SIGNALS` raise :class:`Terminated` (main thread only; elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def raise_terminated(signum: int, frame: object) -> None:
+        raise Terminated(signum)
+
+    previous: Dict[int, object] = {sig: signal.signal(sig, raise_terminated) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def run_reporting_errors(action: Callable[[], T], user_errors: Tuple[Type[BaseException], ...], debug: bool,
@@ -27,10 +63,11 @@ def run_reporting_errors(action: Callable[[], T], user_errors: Tuple[Type[BaseEx
 
     Returns:
         ``(result, 0)`` on success, after printing each distinct warning once; ``(None, code)`` on failure,
-        with code 2 (bad input), 130 (interrupted) or 1 (internal error). A failure prints only its error:
-        the warnings that led to it would only distract.
+        with code 2 (bad input), 130 (interrupted), 128 + the signal's number (stopped by SIGTERM: 143, or
+        SIGHUP: 129) or 1 (internal error). A failure prints only its error: the warnings that led to it would
+        only distract.
     """
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, stop_signals_raise():
         warnings.simplefilter("always", RuntimeWarning)  # every run reports its own, even in one process
         try:
             result = action()
@@ -38,6 +75,8 @@ def run_reporting_errors(action: Callable[[], T], user_errors: Tuple[Type[BaseEx
             message, code = f"stn-stab: error: {one_line(err)}", EXIT_BAD_INPUT
         except KeyboardInterrupt:
             message, code = f"stn-stab: {interrupted}", EXIT_INTERRUPTED
+        except Terminated as stop:
+            message, code = f"stn-stab: {stop} received, {interrupted}", 128 + stop.signum
         except Exception as err:
             if debug:
                 raise

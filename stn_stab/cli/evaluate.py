@@ -6,7 +6,8 @@ defaults, on each clip of a dataset made by ``make-dataset``; writes ``results.j
 std per metric per method) and ``charts/*.png`` into REPORT_DIR. See docs/evaluate.md.
 
 Exit codes: 0 success, 2 bad input or arguments (one ``stn-stab: error: ...`` line on stderr), 1 an
-unexpected internal error (one line too; ``--debug`` shows the traceback), 130 interrupted.
+unexpected internal error (one line too; ``--debug`` shows the traceback), 130 interrupted (Ctrl-C), 143 / 129
+stopped by SIGTERM / SIGHUP (its temporary files deleted, as for Ctrl-C).
 """
 
 import argparse
@@ -61,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
     """Run with parsed arguments; every error is one ``stn-stab: ...`` line on stderr.
 
     Returns:
-        The exit code: 0, 2 (bad input or arguments), 1 (internal error) or 130 (interrupted).
+        The exit code: 0, 2 (bad input or arguments), 1 (internal error), 130 (interrupted) or 128 + the number
+        of the stop signal (SIGTERM: 143).
     """
     def evaluate() -> dict:
         settings = EvaluationSettings(

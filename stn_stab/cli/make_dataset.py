@@ -7,7 +7,8 @@ unstable.mp4, params.csv}`` plus ``DIR/manifest.json`` are written (see :mod:`st
 docs/dataset.md). With no ``--stable`` a small procedural dataset is made. Same ``--seed``, same dataset.
 
 Exit codes: 0 success, 2 bad input or arguments (one ``stn-stab: error: ...`` line on stderr), 1 an
-unexpected internal error (one line too; ``--debug`` shows the traceback), 130 interrupted. Inputs are only
+unexpected internal error (one line too; ``--debug`` shows the traceback), 130 interrupted (Ctrl-C), 143 / 129
+stopped by SIGTERM / SIGHUP (its temporary files deleted, as for Ctrl-C). Inputs are only
 read; on any error nothing of the dataset is left behind.
 """
 
@@ -123,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
     """Run with parsed arguments; every error and warning is one ``stn-stab: ...`` line on stderr.
 
     Returns:
-        The exit code: 0, 2 (bad input or arguments), 1 (internal error) or 130 (interrupted).
+        The exit code: 0, 2 (bad input or arguments), 1 (internal error), 130 (interrupted) or 128 + the number
+        of the stop signal (SIGTERM: 143).
     """
     videos, code = run_reporting_errors(lambda: build(args), (VideoError, DatasetError, OSError, ValueError),
                                         args.debug, "interrupted; no dataset written")

@@ -7,7 +7,8 @@ filter and level wins, and measures a ground-truth-free automatic choice against
 7.2 / 7.3) and the per-video best. ``--out`` receives ``results.json``, ``report.md`` and ``wins.png``.
 
 Exit codes: 0 success, 2 bad input or arguments (one ``stn-stab: error: ...`` line on stderr), 1 an unexpected
-internal error (one line; ``--debug`` shows the traceback), 130 interrupted.
+internal error (one line; ``--debug`` shows the traceback), 130 interrupted (Ctrl-C), 143 / 129
+stopped by SIGTERM / SIGHUP (its temporary files deleted, as for Ctrl-C).
 """
 
 import argparse

@@ -11,7 +11,8 @@ the motion pass's frames (:mod:`stn_stab.motion_input`) and only then imports th
 :mod:`stn_stab.cli.stabilize_file`, whose torch import (1.4-1.8 s) overlaps the decoding.
 
 Exit codes: 0 success, 2 bad input or arguments (one ``stn-stab: error: ...`` line on stderr), 1 an
-unexpected internal error (one line too; ``--debug`` shows the traceback), 130 interrupted.
+unexpected internal error (one line too; ``--debug`` shows the traceback), 130 interrupted (Ctrl-C), 143 / 129
+stopped by SIGTERM / SIGHUP (its temporary files deleted, as for Ctrl-C).
 """
 
 import argparse
@@ -150,7 +151,8 @@ def run(args: argparse.Namespace) -> int:
     """Run with parsed arguments; every error and warning is one ``stn-stab: ...`` line on stderr.
 
     Returns:
-        The exit code: 0, 2 (bad input or arguments), 1 (internal error) or 130 (interrupted).
+        The exit code: 0, 2 (bad input or arguments), 1 (internal error), 130 (interrupted) or 128 + the number
+        of the stop signal (SIGTERM: 143).
     """
     def stabilize() -> dict:
         check_args(args)  # bad arguments fail at once, before any decoding or torch

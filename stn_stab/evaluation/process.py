@@ -93,7 +93,7 @@ def run_measured(cmd: Sequence[str], env: Optional[Dict[str, str]] = None, cwd: 
                                     stdout=subprocess.DEVNULL, stderr=err)
             try:
                 proc.wait()
-            except KeyboardInterrupt:
+            except BaseException:  # Ctrl-C, a stop signal (stn_stab.cli._command.Terminated)...
                 proc.terminate()  # the launcher passes it on to the command
                 proc.wait()
                 raise

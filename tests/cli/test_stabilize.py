@@ -536,6 +536,32 @@ class TestExistingOutput:
         assert result.err_lines == ["stn-stab: interrupted; no output written"]
         assert helpers.sha256(output) == digest
 
+    def test_untouched_after_sigterm(self, plain_mp4, tmp_path, helpers):
+        # a real process, stopped by SIGTERM while it renders: the output is left as it was, no temporary file
+        # stays behind (a plain kill would leave the hidden partial file), exit code 143
+        import subprocess
+        import sys
+
+        output = self.make_existing(tmp_path)
+        digest = helpers.sha256(output)
+        script = (
+            "import os, signal, sys\n"
+            "from stn_stab import streaming\n"
+            "real = streaming.render_i420\n"
+            "def render_then_stop(*args):\n"
+            "    os.kill(os.getpid(), signal.SIGTERM)  # as `kill` from outside, while the output file is open\n"
+            "    return real(*args)\n"
+            "streaming.render_i420 = render_then_stop\n"
+            "from stn_stab.__main__ import main\n"
+            "sys.exit(main(sys.argv[1:]))\n"
+        )
+        result = subprocess.run([sys.executable, "-c", script, "stabilize", plain_mp4.path, "-o", output,
+                                 "--quiet", *TRANSLATE], capture_output=True, text=True, timeout=120)
+        assert result.returncode == 143, result.stderr
+        assert result.stderr.splitlines() == ["stn-stab: SIGTERM received, interrupted; no output written"]
+        assert helpers.sha256(output) == digest
+        assert os.listdir(tmp_path) == ["o.mp4"]
+
     def test_debug_shows_the_traceback(self, plain_mp4, tmp_path, helpers, monkeypatch):
         def fail(*args):
             raise RuntimeError("boom")

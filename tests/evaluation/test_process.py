@@ -24,6 +24,25 @@ class TestRunMeasured:
         assert small.peak_rss_mb < 50
         assert 120 <= big.peak_rss_mb < 180
 
+    def test_a_stop_signal_stops_the_command_too(self, tmp_path):
+        # SIGTERM to the evaluation (stn_stab.cli._command.Terminated) must not leave a peer running
+        import signal
+        import threading
+        import time
+
+        from stn_stab.cli._command import Terminated, stop_signals_raise
+
+        marker = tmp_path / "still running"
+        code = f"import time; time.sleep(3); open({str(marker)!r}, 'w').close()"
+        timer = threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGTERM))
+        start = time.perf_counter()
+        with stop_signals_raise(), pytest.raises(Terminated):
+            timer.start()
+            run_measured([sys.executable, "-S", "-c", code])
+        assert time.perf_counter() - start < 2.5
+        time.sleep(3.5)
+        assert not marker.exists()
+
     def test_cwd_and_env(self, tmp_path):
         code = "import os; open('here.txt', 'w').write(os.environ['STN_TEST_VALUE'])"
         stats = run_measured([sys.executable, "-c", code], env={"STN_TEST_VALUE": "42"}, cwd=str(tmp_path))
