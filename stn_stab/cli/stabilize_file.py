@@ -23,6 +23,7 @@ from stn_stab.io.paths import check_writable_file, same_file
 from stn_stab.io.prefetch import prefetch
 from stn_stab.io.probe import ColorTags, VideoInfo
 from stn_stab.motion.estimator import MotionEstimator
+from stn_stab.motion.localization import fold_batch_norms
 from stn_stab.motion_input import MOTION_BATCH_FRAMES, MotionInput, motion_decoder
 from stn_stab.planning import PathSmoothingPlanner
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
@@ -76,8 +77,10 @@ def _load_estimator(args: argparse.Namespace) -> MotionEstimator:
     where = args.weights if args.weights is not None else "the shipped weights"
     try:
         full_frame = uses_full_frame(args.method) if args.full_frame == "auto" else args.full_frame == "on"
-        return MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights, full_frame=full_frame,
-                                          keyframe_interval=args.keyframe_interval)
+        estimator = MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights,
+                                               full_frame=full_frame, keyframe_interval=args.keyframe_interval)
+        estimator.localization = fold_batch_norms(estimator.localization)  # inference only here
+        return estimator
     except (FileNotFoundError, ValueError) as err:  # no file, or another format
         raise StabilizeError(f"--weights: {one_line(err)}") from None
     except Exception as err:  # torch.load's unpickling errors, a different architecture...

@@ -681,6 +681,19 @@ class TestHelpers:
         assert stabilize_file.strictly_increasing([0, 5, 5, 3, 9]) == ([0, 5, 6, 7, 9], 2)
         assert stabilize_file.strictly_increasing([0, 1, 2]) == ([0, 1, 2], 0)
 
+    def test_the_estimator_runs_with_folded_batch_norms(self, plain_mp4, tmp_path):
+        # inference only: the CLI folds the BatchNorms into the convolutions (fold_batch_norms), ~10 % of the
+        # motion pass
+        import argparse
+
+        from stn_stab.cli.stabilize import add_arguments
+
+        parser = argparse.ArgumentParser()
+        add_arguments(parser)
+        estimator = stabilize_file._load_estimator(parser.parse_args([plain_mp4.path, "-o", str(tmp_path / "o.mp4")]))
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in estimator.modules())
+        assert not estimator.localization.training
+
     def test_repeated_timestamps_are_fixed(self, plain_mp4, tmp_path, helpers, monkeypatch):
         from stn_stab.io import VideoReader
 

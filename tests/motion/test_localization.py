@@ -104,3 +104,70 @@ class TestCropToPixels:
         full = crop_normalized_to_frame_pixels(homo, 480, 640)[0, 0, 2]
         assert torch.isclose(net_px, torch.tensor(0.1 * 159 / 2), atol=1e-5)
         assert torch.isclose(full, net_px * 4, atol=1e-4)
+
+
+class TestFoldBatchNorms:
+    @staticmethod
+    def trained_like(seed: int = 0) -> LocalizationNet:
+        # random weights and BatchNorm statistics, so that folding has something to fold
+        torch.manual_seed(seed)
+        net = LocalizationNet()
+        for module in net.modules():
+            if isinstance(module, torch.nn.BatchNorm2d):
+                module.running_mean.uniform_(-0.5, 0.5)
+                module.running_var.uniform_(0.5, 2.0)
+                module.weight.data.uniform_(0.5, 1.5)
+                module.bias.data.uniform_(-0.2, 0.2)
+        torch.nn.init.normal_(net.head[-1].weight, std=0.01)
+        return net.eval()
+
+    def inputs(self):
+        g = torch.Generator().manual_seed(1)
+        return prepare_frames(torch.rand(4, 1, 120, 160, generator=g)), prepare_frames(
+            torch.rand(4, 1, 120, 160, generator=g))
+
+    def test_same_outputs_without_batch_norms(self):
+        from stn_stab.motion.localization import fold_batch_norms
+
+        net = self.trained_like()
+        folded = fold_batch_norms(net)
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+        ref, cur = self.inputs()
+        with torch.no_grad():
+            expected, got = net.forward_prepared(ref, cur), folded.forward_prepared(ref, cur)
+        assert expected.abs().max() > 1e-3  # not a trivially zero output
+        torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-5)
+
+    def test_the_shipped_weights(self):
+        from stn_stab.motion.checkpoint import load_localization
+        from stn_stab.motion.localization import fold_batch_norms
+
+        net = load_localization()
+        ref, cur = self.inputs()
+        with torch.no_grad():
+            torch.testing.assert_close(fold_batch_norms(net).estimate(ref, cur), net.estimate(ref, cur),
+                                       rtol=1e-4, atol=1e-5)
+
+    def test_the_original_is_unchanged_and_its_mode_too(self):
+        from stn_stab.motion.localization import fold_batch_norms
+
+        net = self.trained_like().train()
+        before = {k: v.clone() for k, v in net.state_dict().items()}
+        folded = fold_batch_norms(net)
+        assert net.training and not folded.training
+        assert all(torch.equal(before[k], v) for k, v in net.state_dict().items())
+        assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules()) == 8
+
+    def test_scripted_equals_eager(self):
+        from stn_stab.motion.localization import fold_batch_norms
+
+        folded = fold_batch_norms(self.trained_like())
+        ref, cur = self.inputs()
+        with torch.no_grad():
+            torch.testing.assert_close(torch.jit.script(folded).estimate(ref, cur), folded.estimate(ref, cur))
+
+    def test_errors(self):
+        from stn_stab.motion.localization import fold_batch_norms
+
+        with pytest.raises(TypeError, match="LocalizationNet"):
+            fold_batch_norms(torch.nn.Conv2d(2, 2, 3))
