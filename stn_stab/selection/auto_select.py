@@ -168,8 +168,6 @@ def score_without_ground_truth(prev_homo_cur: Tensor, system: str, height: int, 
     prev = prev_homo_cur.detach().double().cpu()
     num_frames = prev.shape[0] + 1
     path = path_from_homographies(accumulate_path(prev), model, height, width)
-    # the end-point line, not the planner's least-squares one: the periodogram treats the path as periodic, and
-    # only with both ends at zero does its wrap-around not jump (a jump leaks into every bin, the jitter band too)
     s_int, s_jit = jitter_spectra(path - end_point_trend(path), fps, jitter_hz)
     weights = _one_sided_weights(num_frames, torch.float64)
     lever_x, lever_y = _pixel_levers(model, height, width)
