@@ -135,7 +135,7 @@ def _pixel_grid(ref: Tensor, margin: int, stride: int) -> Tuple[Tensor, Tensor, 
 def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor,
                         iterations: int = 1, coarse_iterations: int = 3, huber: float = 0.5,
                         damping: float = 1e-3, margin: int = 4, max_shift: float = 0.1,
-                        fine_stride: int = 2) -> Tensor:
+                        fine_stride: int = 2, coarse_stride: int = 2) -> Tensor:
     """Refine ``ref_homo_cur_norm`` ``(B, 3, 3)`` by Gauss-Newton on the photometric error, coarse to fine.
 
     Args:
@@ -153,6 +153,9 @@ def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur
             same mean corner error on 300 skimage pairs per condition (0.422 / 0.712 / 0.517 / 0.453 px
             against 0.421 / 0.718 / 0.517 / 0.452 px with every pixel; clean / dark / blurred / low contrast)
             at about half the refinement's time.
+        coarse_stride: the same for the half-resolution steps. 2 measured 0.401 / 0.710 / 0.498 / 0.434 px on
+            600 other skimage pairs per condition (seed 1), against 0.400 / 0.714 / 0.498 / 0.425 px with every
+            pixel, and took 35 % less of the refinement's time (batches of 32 pairs, 2 cores).
 
     Returns:
         ``(B, 3, 3)`` refined ``ref_homo_cur_norm``.
@@ -162,7 +165,7 @@ def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur
         return homo
     if coarse_iterations > 0:
         homo, _ = _gauss_newton(F.avg_pool2d(ref_prepared, 2), F.avg_pool2d(cur_prepared, 2), homo,
-                                coarse_iterations, huber, damping, max(margin // 2, 1))
+                                coarse_iterations, huber, damping, max(margin // 2, 1), stride=coarse_stride)
     if iterations > 0:
         homo, _ = _gauss_newton(ref_prepared, cur_prepared, homo, iterations, huber, damping, margin,
                                 stride=fine_stride)
