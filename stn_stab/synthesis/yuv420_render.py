@@ -8,7 +8,8 @@ about as much CPU as the stabilisation itself. Here each plane is moved on its o
   for ``translate``, ``cv2.warpPerspective`` (bilinear) for ``warp``;
 * chroma, stored at half resolution, by the same motion on its own sample grid (:func:`chroma_homography`).
   A whole-pixel luma shift is a half-pixel chroma shift when it is odd: there chroma is interpolated
-  bilinearly (the average of two samples), which the eye cannot see; luma stays an exact copy.
+  bilinearly (the rounded mean of two samples, or of four when both are odd), which the eye cannot see; luma
+  stays an exact copy.
 
 Outside the frame the output is black: luma ``black_level`` (16 in the usual limited range, 0 in full range)
 and neutral chroma (128), which is what black RGB becomes after the encoder's conversion.
@@ -92,6 +93,34 @@ def _shift_plane(plane: np.ndarray, dx: int, dy: int, top: int, left: int, out: 
     out[y0:y1, x1:].fill(fill)
 
 
+def _half_shift_plane(plane: np.ndarray, dx2: int, dy2: int, out: np.ndarray, fill: int) -> None:
+    # out[y, x] = plane[y - dy2 / 2, x - dx2 / 2], bilinear, fill outside: a shift by half samples (a whole-pixel
+    # luma shift on the chroma grid). An odd half is the rounded mean of the two neighbouring samples (of four
+    # when both are odd); cv2.warpPerspective gives the same up to 1 (its coordinates carry float noise), in
+    # 2-20x the time
+    odd_x, odd_y = dx2 % 2, dy2 % 2
+    if not (odd_x or odd_y):
+        _shift_plane(plane, dx2 // 2, dy2 // 2, 0, 0, out, fill)
+        return
+    out_h, out_w = out.shape
+    # one whole-sample copy, a sample larger where a half is odd; the taps are its shifted views
+    taps = np.empty((out_h + odd_y, out_w + odd_x), dtype=np.uint8)
+    _shift_plane(plane, dx2 // 2 + odd_x, dy2 // 2 + odd_y, 0, 0, taps, fill)
+    if odd_x and odd_y:
+        total = taps[:-1, :-1].astype(np.uint16)
+        total += taps[:-1, 1:]
+        total += taps[1:, :-1]
+        total += taps[1:, 1:]
+        total += 2
+        np.right_shift(total, 2, out=total)
+        out[...] = total
+        return
+    a, b = (taps[:, :-1], taps[:, 1:]) if odd_x else (taps[:-1], taps[1:])
+    # (a + b + 1) >> 1 without widening: a | b is a + b - (a & b), and (a ^ b) >> 1 rounds the difference down
+    np.bitwise_or(a, b, out=out)
+    np.subtract(out, np.right_shift(np.bitwise_xor(a, b), 1), out=out)
+
+
 def render_i420(packed: Tensor, stable_homo_cur: Tensor, synthesis: str, crop_ratio: float,
                 black_level: int = 16) -> Tensor:
     """Move packed I420 frames by their corrections and crop the border, as :meth:`StabilizerModule.render`.
@@ -130,10 +159,8 @@ def render_i420(packed: Tensor, stable_homo_cur: Tensor, synthesis: str, crop_ra
         # rounds it, so that both pick the same whole pixels
         homo32 = stable_homo_cur.detach().to(device="cpu", dtype=torch.float32)
         shift = whole_pixel_shift(homo32[:, :2, 2] / homo32[:, 2:3, 2], height, width).double()
-        # the chroma moves by exactly the luma's whole-pixel shift (half of it on its grid)
-        whole = torch.eye(3, dtype=torch.float64).repeat(num, 1, 1)
-        whole[:, :2, 2] = shift
-        chroma = chroma_homography(crop @ whole).numpy()
+        # the chroma moves by exactly the luma's whole-pixel shift, cropped: half of it on its grid (the siting
+        # cancels out of a translation, chroma_homography)
         shifts = shift.to(torch.int64).tolist()
     else:
         luma = (crop @ homo).numpy()
@@ -143,9 +170,12 @@ def render_i420(packed: Tensor, stable_homo_cur: Tensor, synthesis: str, crop_ra
     out_y, out_u, out_v = (plane.numpy() for plane in split_i420(out))  # views: each plane is written in place
     for i in range(num):
         if synthesis == "translate":
-            _shift_plane(y_np[i], shifts[i][0], shifts[i][1], top, left, out_y[i], black_level)
+            dx, dy = shifts[i]
+            _shift_plane(y_np[i], dx, dy, top, left, out_y[i], black_level)
+            _half_shift_plane(u_np[i], dx - left, dy - top, out_u[i], NEUTRAL_CHROMA)
+            _half_shift_plane(v_np[i], dx - left, dy - top, out_v[i], NEUTRAL_CHROMA)
         else:
             _warp_plane(y_np[i], luma[i], out_y[i], black_level)
-        _warp_plane(u_np[i], chroma[i], out_u[i], NEUTRAL_CHROMA)
-        _warp_plane(v_np[i], chroma[i], out_v[i], NEUTRAL_CHROMA)
+            _warp_plane(u_np[i], chroma[i], out_u[i], NEUTRAL_CHROMA)
+            _warp_plane(v_np[i], chroma[i], out_v[i], NEUTRAL_CHROMA)
     return out
