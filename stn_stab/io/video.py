@@ -172,9 +172,11 @@ class VideoReader:
         elsewhere (in a thread, before torch loaded: :mod:`stn_stab.motion_input`) feed the reader.
         """
         out_w, out_h = self.output_size
-        # One reusable buffer: the float conversion in _to_output copies, so a yielded batch never aliases it.
         rows = self.info.height * 3 // 2 if self.pixel_format == "yuv420p" else out_h
-        buffer = torch.empty((self.batch_size, rows, out_w, self.channels), dtype=torch.uint8)
+        # a new buffer per batch, so that a yielded batch may be the buffer itself (packed planes on the CPU):
+        # one copy per frame fewer than reusing one buffer and copying it out
+        shape = (self.batch_size, rows, out_w, self.channels)
+        buffer = torch.empty(shape, dtype=torch.uint8)
         pts: List[int] = []
         first_index = 0
         index = 0
@@ -187,18 +189,22 @@ class VideoReader:
             index += 1
             if len(pts) == self.batch_size:
                 yield FrameBatch(self._to_output(buffer), pts, first_index)
+                buffer = torch.empty(shape, dtype=torch.uint8)
                 pts = []
                 first_index = index
         if pts:
             yield FrameBatch(self._to_output(buffer[: len(pts)]), pts, first_index)
 
     def _to_output(self, frames_u8: torch.Tensor) -> torch.Tensor:
-        """``(N, H, W, C)`` uint8 -> ``(N, C, H, W)`` float in ``[0, 1]`` (or uint8) on the target device."""
+        """``(N, H, W, C)`` uint8 -> ``(N, C, H, W)`` float in ``[0, 1]`` (or uint8) on the target device.
+
+        ``frames_u8`` is the batch's own buffer: the result may share its memory.
+        """
         if self.pixel_format == "yuv420p":  # packed planes (N, H * 3 / 2, W, 1): no channel axis
-            return frames_u8[..., 0].to(self.device, copy=True)
+            return frames_u8[..., 0].to(self.device)
         frames = frames_u8.to(self.device).permute(0, 3, 1, 2)
         if self.dtype == torch.uint8:
-            return frames.contiguous().clone() if frames.data_ptr() == frames_u8.data_ptr() else frames.contiguous()
+            return frames.contiguous()
         return frames.to(dtype=self.dtype, memory_format=torch.contiguous_format).div_(255.0)
 
 
