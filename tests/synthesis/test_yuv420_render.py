@@ -140,3 +140,64 @@ class TestRenderI420:
             render_i420(frames, torch.eye(3).repeat(2, 1, 1), "warp", 0.1)
         with pytest.raises(ValueError, match="synthesis"):
             render_i420(frames, torch.eye(3).repeat(3, 1, 1), "rotate", 0.1)
+
+
+class TestHalfShiftPlane:
+    """The translate systems' chroma: a shift by half samples (whole luma pixels on the 4:2:0 grid)."""
+
+    SIZES = [(18, 32, 18, 32), (18, 32, 14, 26), (19, 33, 16, 30)]  # plane (h, w), output (h, w)
+    SHIFTS = [(dx2, dy2) for dx2 in (-67, -8, -3, -1, 0, 1, 2, 5, 66) for dy2 in (-37, -2, -1, 0, 3, 36)]
+
+    @staticmethod
+    def rounded_mean_of_whole_shifts(plane, dx2, dy2, out_shape, fill):
+        # the definition: the mean of the whole-sample shifts around the half one, rounded half up
+        from stn_stab.synthesis.yuv420_render import _shift_plane
+
+        taps_x = [dx2 // 2] if dx2 % 2 == 0 else [dx2 // 2, dx2 // 2 + 1]
+        taps_y = [dy2 // 2] if dy2 % 2 == 0 else [dy2 // 2, dy2 // 2 + 1]
+        total = np.zeros(out_shape, np.int64)
+        for dy in taps_y:
+            for dx in taps_x:
+                tap = np.empty(out_shape, np.uint8)
+                _shift_plane(plane, dx, dy, 0, 0, tap, fill)
+                total += tap
+        count = len(taps_x) * len(taps_y)
+        return ((total + count // 2) // count).astype(np.uint8)
+
+    def test_equals_the_rounded_mean(self):
+        from stn_stab.synthesis.yuv420_render import _half_shift_plane
+
+        rng = np.random.default_rng(0)
+        for h, w, out_h, out_w in self.SIZES:
+            plane = rng.integers(0, 256, (h, w), dtype=np.uint8)
+            for dx2, dy2 in self.SHIFTS:
+                out = np.empty((out_h, out_w), np.uint8)
+                _half_shift_plane(plane, dx2, dy2, out, 128)
+                expected = self.rounded_mean_of_whole_shifts(plane, dx2, dy2, (out_h, out_w), 128)
+                assert np.array_equal(out, expected), (h, w, dx2, dy2)
+
+    def test_within_one_of_opencv_bilinear(self):
+        # the reference: cv2.warpPerspective of the chroma homography of the luma translation
+        from stn_stab.synthesis.yuv420_render import NEUTRAL_CHROMA, _half_shift_plane, _warp_plane
+
+        rng = np.random.default_rng(1)
+        for h, w, out_h, out_w in self.SIZES:
+            plane = rng.integers(0, 256, (h, w), dtype=np.uint8)
+            for dx2, dy2 in self.SHIFTS:
+                luma = torch.eye(3, dtype=torch.float64)[None].clone()
+                luma[0, 0, 2], luma[0, 1, 2] = dx2, dy2
+                reference = np.empty((out_h, out_w), np.uint8)
+                _warp_plane(plane, chroma_homography(luma).numpy()[0], reference, NEUTRAL_CHROMA)
+                out = np.empty((out_h, out_w), np.uint8)
+                _half_shift_plane(plane, dx2, dy2, out, NEUTRAL_CHROMA)
+                assert np.abs(out.astype(int) - reference).max() <= 1, (h, w, dx2, dy2)
+
+    def test_even_shifts_copy_and_far_shifts_fill(self):
+        from stn_stab.synthesis.yuv420_render import _half_shift_plane
+
+        plane = np.arange(18 * 32, dtype=np.uint8).reshape(18, 32)
+        out = np.empty((18, 32), np.uint8)
+        _half_shift_plane(plane, 4, -2, out, 7)  # 2 right, 1 up: whole samples
+        assert np.array_equal(out[:-1, 2:], plane[1:, :-2]) and (out[-1] == 7).all() and (out[:, :2] == 7).all()
+        _half_shift_plane(plane, 65, 0, out, 7)  # beyond the frame: fill only
+        assert (out == 7).all()
