@@ -72,13 +72,26 @@ class FrameCache:
     def first_index(self) -> int:
         """Index in the video of the first kept frame: the frames before it were pushed out (or never fitted)."""
         with self._lock:
-            return self._added - len(self._frames)
+            return self._first_kept()
 
     @property
     def complete(self) -> bool:
         """Whether the whole video has been added (its tail is kept) and the frames have not been taken."""
         with self._lock:
-            return self._finished and not self._taken
+            return self._holds_the_tail()
+
+    def _first_kept(self) -> int:
+        # with self._lock held
+        return self._added - len(self._frames)
+
+    def _holds_the_tail(self) -> bool:
+        # with self._lock held
+        return self._finished and not self._taken
+
+    def _drop(self) -> None:
+        # with self._lock held
+        self._frames = collections.deque()
+        self._nbytes = 0
 
     @property
     def nbytes(self) -> int:
@@ -98,18 +111,17 @@ class FrameCache:
             RuntimeError: the cache is not :attr:`complete` (still filling, or taken already).
         """
         with self._lock:
-            if not (self._finished and not self._taken):
+            if not self._holds_the_tail():
                 raise RuntimeError("the frame cache is not complete: decode the video instead")
             self._taken = True
-            first = self._added - len(self._frames)
-            frames, self._frames, self._nbytes = self._frames, collections.deque(), 0
+            first, frames = self._first_kept(), self._frames
+            self._drop()
         return first, _release_as_yielded(frames)
 
     def clear(self) -> None:
         """Drop every kept frame (the cache is no longer complete)."""
         with self._lock:
-            self._frames = collections.deque()
-            self._nbytes = 0
+            self._drop()
             self._taken = True
 
 
