@@ -6,6 +6,7 @@ import contextlib
 import csv
 import json
 import math
+import os
 import sys
 import warnings
 from fractions import Fraction
@@ -21,7 +22,7 @@ from stn_stab.io import AtomicOutputFile, FrameBatch, VideoReader, VideoWriter, 
 from stn_stab.io.errors import OutputPathError
 from stn_stab.io.paths import check_writable_file, same_file
 from stn_stab.io.prefetch import prefetch
-from stn_stab.io.probe import ColorTags, VideoInfo
+from stn_stab.io.probe import ColorTags, VideoInfo, require_frames
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.motion.localization import fold_batch_norms
 from stn_stab.motion_input import MOTION_BATCH_FRAMES, MotionInput, motion_decoder
@@ -79,7 +80,7 @@ def _load_estimator(args: argparse.Namespace) -> MotionEstimator:
         full_frame = uses_full_frame(args.method) if args.full_frame == "auto" else args.full_frame == "on"
         estimator = MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights,
                                                full_frame=full_frame, keyframe_interval=args.keyframe_interval)
-        estimator.localization = fold_batch_norms(estimator.localization)  # inference only here
+        fold_batch_norms(estimator.localization, inplace=True)  # inference only here
         return estimator
     except (FileNotFoundError, ValueError) as err:  # no file, or another format
         raise StabilizeError(f"--weights: {one_line(err)}") from None
@@ -267,7 +268,10 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
     """
     check_args(args)
     device = _device(args.device)
-    info = probe_video(args.input, min_frames=2)
+    if motion_input is not None and motion_input.decoder.config.path == os.fspath(args.input):
+        info = require_frames(motion_input.decoder.info, 2)  # probed when its decoding started: not again
+    else:
+        info = probe_video(args.input, min_frames=2)
     if info.width < MIN_SIZE or info.height < MIN_SIZE:
         raise StabilizeError(f"{args.input}: frames too small ({info.width}x{info.height}); "
                              f"need at least {MIN_SIZE}x{MIN_SIZE}")

@@ -257,6 +257,22 @@ def _rotation(frame: Optional["av.VideoFrame"], stream: "av.video.stream.VideoSt
     return 0
 
 
+def _check_frame_count(name: str, num_frames: int, min_frames: int) -> None:
+    if num_frames < min_frames:
+        raise TooFewFramesError(f"{name}: {num_frames} frame(s), at least {min_frames} needed")
+
+
+def require_frames(info: VideoInfo, min_frames: int) -> VideoInfo:
+    """``info`` when its video holds at least ``min_frames`` frames: what ``probe_video(info.path, min_frames)``
+    would check, for a file probed already (with fewer needed).
+
+    Raises:
+        TooFewFramesError: fewer frames, with :func:`probe_video`'s message.
+    """
+    _check_frame_count(info.path, info.num_frames, min_frames)
+    return info
+
+
 def probe_video(path: PathLike, min_frames: int = 1) -> VideoInfo:
     """Describe a video file without decoding more than its first frame.
 
@@ -304,8 +320,7 @@ def probe_video(path: PathLike, min_frames: int = 1) -> VideoInfo:
         num_frames = packets if count_packets else declared
         if first_frame is None:  # nothing decodable: there are no frames, whatever the header claims
             num_frames = 0
-        if num_frames < min_frames:
-            raise TooFewFramesError(f"{name}: {num_frames} frame(s), at least {min_frames} needed")
+        _check_frame_count(name, num_frames, min_frames)
 
         ctx = stream.codec_context
         width = first_frame.width if first_frame is not None else int(ctx.width)

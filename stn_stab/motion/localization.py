@@ -209,21 +209,23 @@ class LocalizationNet(nn.Module):
         return homography_to_raw(ref_homo_cur_norm, self.parameterization, self.output_scale)
 
 
-def fold_batch_norms(net: LocalizationNet) -> LocalizationNet:
-    """An inference copy of ``net``: each BatchNorm folded into the convolution before it.
+def fold_batch_norms(net: LocalizationNet, inplace: bool = False) -> LocalizationNet:
+    """An inference copy of ``net`` (or ``net`` itself, with ``inplace``): each BatchNorm folded into the convolution
+    before it.
 
     In eval mode a BatchNorm is an affine map per channel, so ``conv`` then ``bn`` is one convolution with
     scaled weights and a bias (``torch.nn.utils.fusion.fuse_conv_bn_eval``); the BatchNorm becomes an identity.
     The same outputs up to float rounding, from the running statistics; about 10 % less of the motion pass's
     time (the BatchNorms took 88 of 843 ms of its CPU time on 300 720p frames). For inference only: the copy
-    is in eval mode and has no BatchNorm left to train. ``net`` itself is not changed.
+    is in eval mode and has no BatchNorm left to train. ``net`` itself is not changed unless ``inplace`` (which
+    saves the copy: ~20 ms of a command-line run's start-up).
 
     Raises:
         TypeError: ``net`` is not a :class:`LocalizationNet`.
     """
     if not isinstance(net, LocalizationNet):
         raise TypeError(f"net must be a LocalizationNet, got {type(net).__name__}")
-    folded = copy.deepcopy(net).eval()
+    folded = (net if inplace else copy.deepcopy(net)).eval()
     for block in folded.features:
         conv, norm = block[0], block[1]
         if isinstance(conv, nn.Conv2d) and isinstance(norm, nn.BatchNorm2d):

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from stn_stab import streaming
+from stn_stab import motion_input, streaming
 from stn_stab.cli import stabilize_file
 from stn_stab.io import probe_video
 from stn_stab.motion.estimator import MotionEstimator
@@ -345,6 +345,8 @@ class TestBadInput:
         def denied(path, min_frames=1):
             raise PermissionError(13, "Permission denied", path)
 
+        # the motion pass's decoding probes first (a failure there only means no early start), then the run itself
+        monkeypatch.setattr(motion_input, "probe_video", denied)
         monkeypatch.setattr(stabilize_file, "probe_video", denied)
         result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"))
         helpers.assert_one_line_error(result, "Permission denied")

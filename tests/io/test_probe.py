@@ -12,7 +12,7 @@ from stn_stab.io.errors import (
     VideoError,
     VideoNotFoundError,
 )
-from stn_stab.io.probe import normalise_rotation, probe_video
+from stn_stab.io.probe import normalise_rotation, probe_video, require_frames
 
 
 def count_decoded_frames(path: str) -> int:
@@ -134,6 +134,20 @@ class TestProbeVideo:
         from pathlib import Path
 
         assert probe_video(Path(square_mp4.path)).path == os.fspath(square_mp4.path)
+
+
+class TestRequireFrames:
+    def test_enough_frames_give_the_info_back(self, square_mp4):
+        info = probe_video(square_mp4.path, min_frames=0)
+        assert require_frames(info, 30) is info
+
+    def test_too_few_frames_as_probe_video_says(self, one_frame_mp4):
+        info = probe_video(one_frame_mp4.path, min_frames=0)
+        with pytest.raises(TooFewFramesError) as caught:
+            require_frames(info, 2)
+        with pytest.raises(TooFewFramesError) as probed:
+            probe_video(one_frame_mp4.path, min_frames=2)
+        assert str(caught.value) == str(probed.value)
 
 
 class TestNormaliseRotation:

@@ -138,6 +138,24 @@ class TestFoldBatchNorms:
         assert expected.abs().max() > 1e-3  # not a trivially zero output
         torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-5)
 
+    def test_inplace_folds_the_net_itself(self):
+        from stn_stab.motion.localization import fold_batch_norms
+
+        net, reference = self.trained_like(), self.trained_like()
+        assert fold_batch_norms(net, inplace=True) is net
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
+        ref, cur = self.inputs()
+        with torch.no_grad():
+            torch.testing.assert_close(net.forward_prepared(ref, cur), reference.forward_prepared(ref, cur),
+                                       rtol=1e-4, atol=1e-5)
+
+    def test_copy_leaves_the_net_alone(self):
+        from stn_stab.motion.localization import fold_batch_norms
+
+        net = self.trained_like()
+        assert fold_batch_norms(net) is not net
+        assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules()) == 8
+
     def test_the_shipped_weights(self):
         from stn_stab.motion.checkpoint import load_localization
         from stn_stab.motion.localization import fold_batch_norms

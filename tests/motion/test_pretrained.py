@@ -39,6 +39,19 @@ class TestShippedWeights:
         assert not net.training
         assert "global_step" in checkpoint_metrics()
 
+    def test_loaded_tensors_are_the_stored_ones_on_the_cpu(self):
+        # the net is built on the meta device and given the stored tensors: none may stay on meta or be
+        # left out, and each must equal the file's value (float16 on disk, float32 loaded)
+        net = load_localization()
+        stored = torch.load(DEFAULT_WEIGHTS, map_location="cpu", weights_only=True)["state_dict"]
+        loaded = net.state_dict()
+        assert set(loaded) == set(stored)
+        for name, value in stored.items():
+            assert loaded[name].device.type == "cpu", name
+            expected = value.float() if value.is_floating_point() else value
+            torch.testing.assert_close(loaded[name], expected, rtol=0, atol=0, msg=name)
+        assert all(p.requires_grad for p in net.parameters())  # fine-tuning still works
+
     def test_pretrained_estimator(self):
         est = MotionEstimator.pretrained()
         frames = torch.rand(3, 3, 90, 120)
