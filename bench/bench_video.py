@@ -24,6 +24,7 @@ Run (see bench/README.md for durations)::
 from __future__ import annotations
 
 import argparse
+import compileall
 import math
 import os
 import subprocess
@@ -50,6 +51,7 @@ from _common import (
 from kornia.geometry.transform import warp_perspective
 from torch import Tensor
 
+import stn_stab
 from stn_stab.data.jitter import random_shake_path, shake_to_homography
 from stn_stab.data.procedural import render_scene_video
 from stn_stab.data.synthetic_video import make_unsteady_video, undo_shake
@@ -299,6 +301,12 @@ def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict
           f"(> 1 = faster). Each system ran {args.repeats} times, in interleaved rounds (the machine's speed "
           "drifts); the wall time is the median, the range the fastest and slowest run, the peak RSS the largest.",
           ""]
+    # stn_stab's bytecode as an installed package has it (pip compiles what it installs; Python caches an editable
+    # install's on first import), which PYTHONDONTWRITEBYTECODE, set on this project's machines, would prevent:
+    # every run would compile the CLI's 57 modules again (~50 ms)
+    compiled = compileall.compile_dir(os.path.dirname(stn_stab.__file__), quiet=1)
+    md += [f"stn_stab's bytecode compiled before the runs (`compileall`{'' if compiled else ', which failed'}), as "
+           "an installed package has it.", ""]
     floor = run_measured([sys.executable, "-c", "import stn_stab.systems"], thread_env(args.threads))
     md += [f"Python start-up floor (`python -c 'import stn_stab.systems'`): {floor.wall_s:.2f} s, "
            f"{floor.peak_rss_mb:.0f} MB peak RSS (torch {torch.__version__}); our CLI and the OpenCV recipe "
