@@ -11,6 +11,8 @@ import os
 import secrets
 from typing import Union
 
+from stn_stab.io.errors import OutputPathError
+
 __all__ = ["AtomicOutputFile", "temporary_name"]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -43,6 +45,10 @@ class AtomicOutputFile:
     Args:
         target: final path of the file. Its folder must exist.
 
+    Raises:
+        OutputPathError: the temporary file cannot be created (a missing folder, no permission, a read-only or
+            pseudo file system); the message names ``target``, not the temporary file.
+
     Example:
         >>> out = AtomicOutputFile("clip.mp4")  # doctest: +SKIP
         >>> write_video(out.temp_path)          # doctest: +SKIP
@@ -57,6 +63,10 @@ class AtomicOutputFile:
                 fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
             except FileExistsError:  # vanishingly rare: draw another token
                 continue
+            except OSError as err:  # e.g. a folder that refuses new files (/proc) despite looking writable
+                folder = os.path.dirname(path)
+                raise OutputPathError(f"{self.target}: cannot create a file in {folder} "
+                                      f"({err.strerror or type(err).__name__})") from err
             os.close(fd)
             break
         self.temp_path = path

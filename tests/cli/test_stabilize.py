@@ -383,6 +383,14 @@ class TestBadOutput:
         helpers.assert_one_line_error(result, "is not writable")
         assert os.listdir(tmp_path) == []
 
+    @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc")
+    def test_folder_that_refuses_new_files(self, plain_mp4, helpers):
+        # /proc passes the writability check (for root) but creates no file: the error names the output, not
+        # the temporary file the writer tried to reserve
+        result = helpers.run_stabilize(plain_mp4.path, "/proc/o.mp4")
+        helpers.assert_one_line_error(result, "/proc/o.mp4: cannot create a file in /proc")
+        assert ".tmp-" not in result.err
+
     @pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root can write anywhere")
     def test_unwritable_output_folder(self, plain_mp4, tmp_path, helpers):
         folder = tmp_path / "ro"

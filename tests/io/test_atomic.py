@@ -5,6 +5,7 @@ import stat
 import pytest
 
 from stn_stab.io.atomic import AtomicOutputFile, temporary_name, write_json_atomically
+from stn_stab.io.errors import OutputPathError
 
 
 class TestTemporaryName:
@@ -56,6 +57,23 @@ class TestAtomicOutputFile:
         out.discard()  # idempotent
         assert target.read_bytes() == b"old"
         assert os.listdir(tmp_path) == ["out.mp4"]
+
+    def test_uncreatable_temporary_file_names_the_target(self, tmp_path, monkeypatch):
+        # running as root defeats chmod, so the OS's refusal is simulated; the real case is /proc
+        def refuse(path, flags, mode=0o777):
+            raise PermissionError(13, "Permission denied", path)
+
+        monkeypatch.setattr(os, "open", refuse)
+        target = str(tmp_path / "out.mp4")
+        with pytest.raises(OutputPathError) as caught:
+            AtomicOutputFile(target)
+        assert str(caught.value) == f"{target}: cannot create a file in {tmp_path} (Permission denied)"
+        assert isinstance(caught.value, OSError)
+
+    def test_missing_folder(self, tmp_path):
+        target = str(tmp_path / "missing" / "out.mp4")
+        with pytest.raises(OutputPathError, match="cannot create a file in .*missing .No such file or directory"):
+            AtomicOutputFile(target)
 
     def test_discard_after_temp_vanished(self, tmp_path):
         out = AtomicOutputFile(str(tmp_path / "out.mp4"))
