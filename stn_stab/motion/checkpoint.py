@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 from typing import Any, Dict, Optional
 
@@ -48,6 +49,8 @@ def load_localization(path: Optional[str] = None, map_location: str = "cpu") -> 
         net = LocalizationNet(**blob["config"])
     net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()},
                         assign=True)
+    if any(t.is_meta for t in itertools.chain(net.parameters(), net.buffers())):  # a tensor outside the state dict
+        raise ValueError(f"{path}: the checkpoint leaves tensors of the network unset")
     return net.eval()
 
 

@@ -51,6 +51,20 @@ class TestShippedWeights:
             expected = value.float() if value.is_floating_point() else value
             torch.testing.assert_close(loaded[name], expected, rtol=0, atol=0, msg=name)
         assert all(p.requires_grad for p in net.parameters())  # fine-tuning still works
+        assert not any(t.is_meta for t in list(net.parameters()) + list(net.buffers()))
+
+    def test_a_tensor_left_unset_is_an_error(self, monkeypatch):
+        # a buffer outside the state dict (non-persistent) would stay on the meta device: refused, not returned
+        from stn_stab.motion import checkpoint
+
+        class WithScratch(checkpoint.LocalizationNet):
+            def __init__(self, **config):
+                super().__init__(**config)
+                self.register_buffer("scratch", torch.zeros(3), persistent=False)
+
+        monkeypatch.setattr(checkpoint, "LocalizationNet", WithScratch)
+        with pytest.raises(ValueError, match="leaves tensors of the network unset"):
+            load_localization()
 
     def test_pretrained_estimator(self):
         est = MotionEstimator.pretrained()
