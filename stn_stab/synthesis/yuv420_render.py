@@ -152,19 +152,19 @@ def render_i420(packed: Tensor, stable_homo_cur: Tensor, synthesis: str, crop_ra
     top, left, out_h, out_w = crop_offset(height, width, crop_ratio)
     if out_h % 2 or out_w % 2:
         raise ValueError(f"the cropped size {out_w}x{out_h} must be even for 4:2:0")
-    homo = stable_homo_cur.detach().to(device="cpu", dtype=torch.float64)
-    crop = axis_affine(1.0, -float(left), 1.0, -float(top), homo)
     if synthesis == "translate":
         # the shift as StabilizerModule.render computes it for uint8 frames (float32) and integer_translate
         # rounds it, so that both pick the same whole pixels
         homo32 = stable_homo_cur.detach().to(device="cpu", dtype=torch.float32)
-        shift = whole_pixel_shift(homo32[:, :2, 2] / homo32[:, 2:3, 2], height, width).double()
+        shift = whole_pixel_shift(homo32[:, :2, 2] / homo32[:, 2:3, 2], height, width)
         # the chroma moves by exactly the luma's whole-pixel shift, cropped: half of it on its grid (the siting
         # cancels out of a translation, chroma_homography)
         shifts = shift.to(torch.int64).tolist()
     else:
-        luma = (crop @ homo).numpy()
-        chroma = chroma_homography(crop @ homo).numpy()
+        homo = stable_homo_cur.detach().to(device="cpu", dtype=torch.float64)
+        cropped = axis_affine(1.0, -float(left), 1.0, -float(top), homo) @ homo
+        luma = cropped.numpy()
+        chroma = chroma_homography(cropped).numpy()
     y_np, u_np, v_np = y.numpy(), u.numpy(), v.numpy()
     out = torch.empty((num, out_h * 3 // 2, out_w), dtype=torch.uint8)
     out_y, out_u, out_v = (plane.numpy() for plane in split_i420(out))  # views: each plane is written in place
