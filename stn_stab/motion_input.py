@@ -1,13 +1,15 @@
 """What the motion pass reads, and reading it ahead: the luma plane shrunk by an integer factor, decoded in a
-thread of its own, with the last decoded frames that fit a budget kept for the render pass.
+process (Linux) or a thread of its own, with the last decoded frames that fit a budget kept for the render pass.
 
 Torch-free (PyAV, numpy, OpenCV), so the command line starts it before torch has loaded: ``import torch``
-takes 1.4-1.8 s of a 2-core machine's time while the other core would idle, and a 10 s 720p clip decodes in
-about 0.9 s.
+takes 1.3-1.8 s of a 2-core machine's time while the other core would idle, and a 10 s 720p clip decodes in
+about 1 s. A forked process (:class:`ProcessMotionInput`) decodes beside the import without sharing its GIL;
+a thread (:class:`MotionInput`) is the fallback where there is no ``fork``.
 """
 
-from typing import Optional
+from typing import Optional, Union
 
+from stn_stab.io.decode_process import DecodingProcess, SharedFrameTail, fork_available
 from stn_stab.io.decoding import FrameDecoder, PathLike
 from stn_stab.io.frame_cache import FrameCache
 from stn_stab.io.prefetch import Prefetcher
@@ -62,14 +64,25 @@ class MotionInput:
         self.frames = Prefetcher(decoder.decode(self.cache), depth=ahead)
 
     @classmethod
-    def start(cls, path: PathLike, cache_bytes: int = 0) -> Optional["MotionInput"]:
+    def start(cls, path: PathLike, cache_bytes: int = 0,
+              in_process: Optional[bool] = None) -> Optional[Union["MotionInput", "ProcessMotionInput"]]:
         """Start reading ``path`` ahead, or ``None`` when it cannot be probed.
 
         A speculative start, before the arguments have been checked: whoever consumes it reports the
-        problems with the input (probing it again), so none is raised here.
+        problems with the input (probing it again), so none is raised here. Call it before any other thread
+        has started: by default it forks (:class:`ProcessMotionInput`) where that is possible.
+
+        Args:
+            path: the video.
+            cache_bytes: budget of the frames kept for the render pass.
+            in_process: ``True``: a :class:`ProcessMotionInput`; ``False``: a :class:`MotionInput` (a thread);
+                ``None``: a process where :func:`~stn_stab.io.decode_process.fork_available`.
         """
         try:
-            return cls(motion_decoder(path), cache_bytes=cache_bytes)
+            decoder = motion_decoder(path)
+            if in_process if in_process is not None else fork_available():
+                return ProcessMotionInput(decoder, cache_bytes=cache_bytes)
+            return cls(decoder, cache_bytes=cache_bytes)
         except Exception:  # noqa: BLE001 - reported by the run that follows, with its own checks
             return None
 
@@ -88,6 +101,56 @@ class MotionInput:
         self.frames.close()
 
     def __enter__(self) -> "MotionInput":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def render_decoder(path: PathLike, info: VideoInfo) -> Optional[FrameDecoder]:
+    """The images of the CLI's render pass on the CPU, packed I420 (``yuv420p``); ``None`` for an odd-sized
+    video, which that pass reads in RGB."""
+    if info.width % 2 or info.height % 2:
+        return None
+    return FrameDecoder(path, "yuv420p", info=info)
+
+
+class ProcessMotionInput:
+    """:class:`MotionInput`'s frames, decoded ahead in a forked child process from construction on
+    (:class:`~stn_stab.io.decode_process.DecodingProcess`), with the same interface.
+
+    An image is a view of shared memory, valid until the next one is taken. With ``cache_bytes``, the child
+    also keeps the video's last frames in the render pass's format (:func:`render_decoder`) as they fit.
+
+    Args:
+        decoder: usually :func:`motion_decoder`.
+        ahead: most frames decoded ahead of the consumer.
+        cache_bytes: budget of the kept frames (0: none).
+
+    Raises:
+        OSError: the process cannot be started.
+    """
+
+    def __init__(self, decoder: FrameDecoder, ahead: int = MOTION_AHEAD_FRAMES, cache_bytes: int = 0) -> None:
+        self.decoder = decoder
+        tail = render_decoder(decoder.config.path, decoder.info) if cache_bytes > 0 else None
+        self.process = DecodingProcess(decoder, ahead, tail, cache_bytes if tail is not None else 0)
+        self.frames = self.process
+
+    def decoded_frames(self) -> Optional[SharedFrameTail]:
+        """The kept last frames, once the motion pass has read the whole video; else ``None``."""
+        return self.process.tail()
+
+    @property
+    def decoded_all(self) -> bool:
+        """Whether every frame has been decoded (some may not have been taken yet)."""
+        return self.process.produced_all
+
+    def close(self) -> None:
+        """End the decoding process."""
+        self.process.close()
+
+    def __enter__(self) -> "ProcessMotionInput":
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -10,7 +10,7 @@ import os
 import sys
 import warnings
 from fractions import Fraction
-from typing import Iterable, Iterator, List, Optional, Tuple
+from typing import Iterable, Iterator, List, Optional, Tuple, Union
 
 import torch
 from torch import Tensor
@@ -25,7 +25,7 @@ from stn_stab.io.prefetch import prefetch
 from stn_stab.io.probe import ColorTags, VideoInfo, require_frames
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.motion.localization import fold_batch_norms
-from stn_stab.motion_input import MOTION_BATCH_FRAMES, MotionInput, motion_decoder
+from stn_stab.motion_input import MOTION_BATCH_FRAMES, MotionInput, ProcessMotionInput, motion_decoder
 from stn_stab.planning import PathSmoothingPlanner
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
 from stn_stab.stabilizer import StabilizerModule, describe
@@ -229,7 +229,7 @@ def _torch_threads(num: Optional[int]) -> Iterator[None]:
         torch.set_num_threads(before)
 
 
-def _cores_after_decoding(batches: Iterable[FrameBatch], motion_input: MotionInput,
+def _cores_after_decoding(batches: Iterable[FrameBatch], motion_input: Union[MotionInput, ProcessMotionInput],
                           device: torch.device) -> Iterator[FrameBatch]:
     # on the CPU, torch leaves the decoder a core while it decodes, and takes every core once it has finished
     # (a 10 s clip is decoded while torch loads: 0.6 s instead of 0.9 s for the translation estimator's work)
@@ -247,7 +247,8 @@ def _progress(total: int, desc: str, show: bool) -> tqdm:
                 dynamic_ncols=True)
 
 
-def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput] = None) -> dict:
+def stabilize_file(args: argparse.Namespace,
+                   motion_input: Optional[Union[MotionInput, ProcessMotionInput]] = None) -> dict:
     """Stabilise ``args.input`` into ``args.output`` (the namespace of
     :func:`stn_stab.cli.stabilize.add_arguments`).
 
@@ -316,7 +317,6 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
                                  shrink=shrink)
     # the last frames the motion pass decoded, as many as fitted the cache: the render pass converts them
     decoded = motion_input.decoded_frames()
-    frames_reused = len(decoded) if decoded is not None else 0
     num_frames = motion.past_homo_cur.shape[0]
     if num_frames < 2:
         raise StabilizeError(f"{args.input}: only {num_frames} decodable frame(s); need at least 2")
@@ -375,6 +375,9 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
                 # a float warp batch holds frames, sampling grid and output at once: half the batch bounds memory
                 render_batch = args.batch_size if dtype == torch.uint8 else max(1, args.batch_size // 2)
                 reader = VideoReader(args.input, device=device, batch_size=render_batch, dtype=dtype, info=info)
+            if decoded is not None and not decoded.can_replay(reader.decoder):
+                decoded = None  # kept as packed I420 (a process's), and this pass reads RGB
+            frames_reused = len(decoded) if decoded is not None else 0
             color = planar_color(info) if planar else None
             with VideoWriter(args.output, fps=info.fps_fraction if fps == info.fps else fps, width=out_w,
                              height=out_h, crf=args.crf, time_base=info.time_base, rotation=info.rotation or None,
@@ -383,7 +386,7 @@ def stabilize_file(args: argparse.Namespace, motion_input: Optional[MotionInput]
                 black = 0 if color is not None and color.full_range else 16
                 start = 0
                 # the frames the motion pass kept are converted, only those before them decoded again
-                source = reader if decoded is None else reader.batches_from(reader.decoder.replay(decoded))
+                source = reader if decoded is None else reader.batches_from(decoded.replay(reader.decoder))
                 # the next batches are decoded (or converted) in a thread while this one is rendered and encoded
                 frames = _frames_of(prefetch(source, depth=2))
                 for rendered in render_stream(frames, module, corrections, black_level=black):

@@ -140,8 +140,22 @@ class FrameDecoder:
         give them: the same conversion and timestamps, without opening the file."""
         previous: Optional[int] = None
         for index, frame in enumerate(frames):
-            previous = self._frame_pts(frame, previous, index)
-            yield self._frame_array(frame), previous
+            image, previous = self.convert_one(frame, previous, index)
+            yield image, previous
+
+    def convert_one(self, frame: "av.VideoFrame", previous: Optional[int], index: int) -> Tuple[np.ndarray, int]:
+        """``(image, pts)`` of the video's frame number ``index``, given the timestamp of the one before
+        (``None`` for the first): what iterating gives for it."""
+        stamp = self._frame_pts(frame, previous, index)
+        return self._frame_array(frame), stamp
+
+    def decode_head(self, count: int) -> Iterator[Tuple[np.ndarray, int]]:
+        """``(image, pts)`` of the video's first ``count`` frames, decoding no further.
+
+        Raises:
+            CorruptVideoError: the file gives fewer frames.
+        """
+        return self.convert(self._head_frames(count))
 
     def replay(self, cache: "FrameCache") -> Iterator[Tuple[np.ndarray, int]]:
         """The images a decoding that filled ``cache`` gave (in this decoder's format), again: the frames before

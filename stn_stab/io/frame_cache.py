@@ -12,11 +12,16 @@ The memory held is the budget (or the whole video, if smaller) whatever the vide
 
 import collections
 import threading
-from typing import Deque, Iterator, Tuple
+from typing import TYPE_CHECKING, Deque, Iterator, Tuple
 
 import av
 
 from stn_stab.io.decoding import check_int
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from stn_stab.io.decoding import FrameDecoder
 
 
 def frame_bytes(frame: "av.VideoFrame") -> int:
@@ -100,6 +105,15 @@ class FrameCache:
 
     def __len__(self) -> int:
         return len(self._frames)
+
+    def can_replay(self, decoder: "FrameDecoder") -> bool:
+        """Whether :meth:`replay` can give ``decoder``'s images: always (the kept frames convert to any format)."""
+        return True
+
+    def replay(self, decoder: "FrameDecoder") -> Iterator[Tuple["np.ndarray", int]]:
+        """``decoder``'s ``(image, pts)`` of the whole video again (:meth:`FrameDecoder.replay
+        <stn_stab.io.decoding.FrameDecoder.replay>`); takes the kept frames."""
+        return decoder.replay(self)
 
     def take(self) -> Tuple[int, Iterator["av.VideoFrame"]]:
         """Hand the kept frames over in order, once: each is released by the cache as it is yielded.
