@@ -1,5 +1,6 @@
 """What the motion pass reads, and reading it ahead before torch loads."""
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -9,8 +10,15 @@ import av
 import numpy as np
 import pytest
 
+from stn_stab.io.decode_process import fork_available
 from stn_stab.io.decoding import FrameDecoder
-from stn_stab.motion_input import MotionInput, motion_decoder, motion_shrink_factor
+from stn_stab.motion_input import (
+    MotionInput,
+    ProcessMotionInput,
+    motion_decoder,
+    motion_shrink_factor,
+    render_decoder,
+)
 
 
 @pytest.fixture(scope="module")
@@ -87,11 +95,55 @@ class TestMotionInput:
         assert MotionInput.start(str(tmp_path / "notes.mp4")) is None
 
     def test_close_stops_the_thread(self, clip_720p):
-        ahead = MotionInput.start(clip_720p)
+        ahead = MotionInput.start(clip_720p, in_process=False)
+        assert isinstance(ahead, MotionInput)
         ahead.close()
         assert not ahead.frames._thread.is_alive()
+
+    def test_start_forks_where_it_can(self, clip_720p):
+        ahead = MotionInput.start(clip_720p)
+        try:
+            assert isinstance(ahead, ProcessMotionInput if fork_available() else MotionInput)
+        finally:
+            ahead.close()
 
     def test_needs_no_torch(self):
         # started by the command line before torch loads; the command line's front module is torch-free too
         code = "import sys; import stn_stab.motion_input, stn_stab.cli.stabilize; sys.exit('torch' in sys.modules)"
         assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+@pytest.mark.skipif(not fork_available(), reason="needs os.fork (Linux)")
+class TestProcessMotionInput:
+    def test_frames_equal_the_threads(self, clip_720p):
+        with MotionInput(motion_decoder(clip_720p), ahead=4) as thread:
+            expected = [(image.copy(), stamp) for image, stamp in thread.frames]
+        with ProcessMotionInput(motion_decoder(clip_720p), ahead=4) as process:
+            got = [(image.copy(), stamp) for image, stamp in process.frames]
+            assert process.decoded_all
+        assert len(got) == len(expected) == 12
+        assert all(np.array_equal(a, b) and s == t for (a, s), (b, t) in zip(got, expected, strict=True))
+
+    def test_keeps_the_render_pass_frames(self, clip_720p):
+        with ProcessMotionInput(motion_decoder(clip_720p), ahead=4, cache_bytes=5 * 2 ** 20) as process:
+            assert process.decoded_frames() is None
+            list(process.frames)
+            kept = process.decoded_frames()
+        assert kept is not None and len(kept) == 3 and kept.first_index == 9  # 1.4 MB each, as the thread's
+        renderer = FrameDecoder(clip_720p, "yuv420p")
+        assert kept.can_replay(renderer) and not kept.can_replay(FrameDecoder(clip_720p, "rgb24"))
+        assert all(np.array_equal(a, b) and s == t
+                   for (a, s), (b, t) in zip(kept.replay(renderer), renderer, strict=True))
+
+    def test_no_cache_by_default(self, clip_720p):
+        with ProcessMotionInput(motion_decoder(clip_720p)) as process:
+            list(process.frames)
+            assert process.decoded_frames() is None
+
+
+class TestRenderDecoder:
+    def test_packed_i420_of_even_sizes_only(self, clip_720p):
+        decoder = render_decoder(clip_720p, motion_decoder(clip_720p).info)
+        assert decoder.config.pixel_format == "yuv420p" and decoder.config.shrink == 1
+        odd = dataclasses.replace(motion_decoder(clip_720p).info, width=1279)
+        assert render_decoder(clip_720p, odd) is None

@@ -29,6 +29,7 @@ from typing import BinaryIO, Iterator, List, Optional, Tuple
 
 import cv2
 import numpy as np
+from av.video.reformatter import VideoReformatter
 
 from stn_stab.io.decoding import FrameDecoder
 
@@ -219,11 +220,11 @@ class DecodingProcess:
             while True:
                 kind = self._notices.read(1)
                 if kind == _FRAME:
-                    if self._taken and not self._acks.closed:
-                        self._release_slot()
                     image, pts = self._frames.read(self._taken)
                     self._taken += 1
                     yield image, pts
+                    if not self._acks.closed:
+                        self._release_slot()  # the consumer is back for the next one: this slot is free
                 elif kind == _WARNING:
                     category, message = self._receive()
                     warnings.warn(message, category, stacklevel=2)
@@ -238,7 +239,6 @@ class DecodingProcess:
             self.close()
 
     def _release_slot(self) -> None:
-        # the previous image was given back: its slot is free
         try:
             self._acks.write(_ACK)
         except BrokenPipeError:  # the child has decoded everything and ended: it needs no more slots
@@ -294,9 +294,10 @@ class _TailWriter:
         self.decoder, self.slots = decoder, slots
         self.count = 0
         self.previous: Optional[int] = None
+        self.scaler = VideoReformatter()
 
     def add(self, frame) -> None:
-        image, self.previous = self.decoder.convert_one(frame, self.previous, self.count)
+        image, self.previous = self.decoder.convert_one(frame, self.previous, self.count, self.scaler)
         self.slots.write(self.count, image, self.previous)
         self.count += 1
 

@@ -17,6 +17,7 @@ import av
 import av.error
 import cv2
 import numpy as np
+from av.video.reformatter import VideoReformatter
 
 from stn_stab.io.errors import CorruptVideoError
 from stn_stab.io.probe import VideoInfo, ffmpeg_reason, open_input, probe_video, select_video_stream
@@ -112,13 +113,14 @@ class FrameDecoder:
         index = 0
         previous: Optional[int] = None
         frames = self._file_frames()
+        scaler = VideoReformatter()
         try:
             for frame in frames:
                 if cache is not None:
                     cache.add(frame)
                 # Frames are rescaled to the first frame's size should the resolution change mid-stream.
                 previous = self._frame_pts(frame, previous, index)
-                yield self._frame_array(frame), previous
+                yield self._frame_array(frame, scaler), previous
                 index += 1
                 if index >= limit:
                     break
@@ -139,15 +141,18 @@ class FrameDecoder:
         """``(image, pts)`` of a video's frames decoded already, from its first frame on, as iterating would
         give them: the same conversion and timestamps, without opening the file."""
         previous: Optional[int] = None
+        scaler = VideoReformatter()
         for index, frame in enumerate(frames):
-            image, previous = self.convert_one(frame, previous, index)
+            image, previous = self.convert_one(frame, previous, index, scaler)
             yield image, previous
 
-    def convert_one(self, frame: "av.VideoFrame", previous: Optional[int], index: int) -> Tuple[np.ndarray, int]:
+    def convert_one(self, frame: "av.VideoFrame", previous: Optional[int], index: int,
+                    scaler: VideoReformatter) -> Tuple[np.ndarray, int]:
         """``(image, pts)`` of the video's frame number ``index``, given the timestamp of the one before
-        (``None`` for the first): what iterating gives for it."""
+        (``None`` for the first): what iterating gives for it. ``scaler`` converts the pixels (one per
+        iteration, made in the thread and process that use it)."""
         stamp = self._frame_pts(frame, previous, index)
-        return self._frame_array(frame), stamp
+        return self._frame_array(frame, scaler), stamp
 
     def decode_head(self, count: int) -> Iterator[Tuple[np.ndarray, int]]:
         """``(image, pts)`` of the video's first ``count`` frames, decoding no further.
@@ -230,7 +235,7 @@ class FrameDecoder:
             stamp = round(previous + step) if previous is not None else round(index * step)
         return int(stamp)
 
-    def _frame_array(self, frame: "av.VideoFrame") -> np.ndarray:
+    def _frame_array(self, frame: "av.VideoFrame", scaler: VideoReformatter) -> np.ndarray:
         width, height, shrink = self.info.width, self.info.height, self.config.shrink
         pixel_format = self.config.pixel_format
         if pixel_format == "luma" and frame.format.name in _LUMA_FIRST_FORMATS \
@@ -240,7 +245,9 @@ class FrameDecoder:
             array = np.frombuffer(plane, np.uint8).reshape(height, plane.line_size)[:, :width]
         else:
             fmt = "gray" if pixel_format == "luma" else pixel_format
-            array = frame.to_ndarray(format=fmt, width=width, height=height)
+            # a scaler of the iteration's own, not PyAV's one per thread: that one keeps FFmpeg's slice threads,
+            # which a forked child (stn_stab.io.decode_process) does not have; its first conversion would hang
+            array = scaler.reformat(frame, format=fmt, width=width, height=height).to_ndarray()
         if shrink > 1:
             out_h, out_w = height // shrink, width // shrink
             array = cv2.resize(array[:out_h * shrink, :out_w * shrink], (out_w, out_h),
