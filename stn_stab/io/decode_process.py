@@ -13,8 +13,11 @@ video's last frames in a second format, as many as fit ``tail_bytes``: the rende
 then need not decode again (:class:`SharedFrameTail`, the role :class:`~stn_stab.io.frame_cache.FrameCache`
 has within one process). Errors and warnings of the decoding reach the parent as if raised there.
 
-Fork before any thread is started (the CLI forks before torch loads): a forked child has only the forking
-thread. Where ``os.fork`` does not exist, :func:`fork_available` is ``False`` and callers use a thread.
+A forked child has only the forking thread, so fork while no other thread holds a lock the child needs: the
+CLI forks before torch loads and before any thread has started. OpenCV's thread pool is emptied around the
+fork (the child would otherwise wait for workers it does not have), and each conversion uses a scaler of its
+own (:class:`~stn_stab.io.decoding.FrameDecoder`), not PyAV's shared one. Where ``os.fork`` does not exist,
+:func:`fork_available` is ``False`` and callers use a thread.
 """
 
 import itertools
@@ -154,7 +157,17 @@ class DecodingProcess:
         self._frames.memory = self._tail.memory = memoryview(self._mapping)
         notify_r, notify_w = os.pipe()
         ack_r, ack_w = os.pipe()
-        self.pid = os.fork()
+        # OpenCV's thread pool, once used, would be copied without its threads, and the child's first resize
+        # (or reconfiguring the pool there) would wait for them forever: the parent empties it before forking
+        # and the child, left with one thread, resizes on its own thread (one core: torch has the other)
+        opencv_threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+        self.pid = -1
+        try:
+            self.pid = os.fork()
+        finally:
+            if self.pid != 0:
+                cv2.setNumThreads(opencv_threads)
         if self.pid == 0:  # the child: it never returns
             os.close(notify_r)
             os.close(ack_w)
@@ -172,7 +185,6 @@ class DecodingProcess:
         code = 1
         try:
             signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends the child
-            cv2.setNumThreads(1)  # one core: the parent's torch import has the other
             notices = os.fdopen(notify_w, "wb", buffering=0)
             acks = os.fdopen(ack_r, "rb")
             try:

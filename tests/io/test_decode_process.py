@@ -4,6 +4,7 @@ import os
 import time
 
 import av
+import cv2
 import numpy as np
 import pytest
 
@@ -65,6 +66,15 @@ class TestDecodingProcess:
         got += copied(frames)
         assert process.produced_all
         assert_same_frames(got, list(decoder))
+
+    def test_forks_after_opencv_and_pyav_have_used_threads(self, square_mp4):
+        # both libraries' thread pools, started in the parent, are missing in a forked child
+        cv2.resize(np.zeros((720, 1280), np.uint8), (426, 240), interpolation=cv2.INTER_AREA)
+        next(iter(FrameDecoder(square_mp4.path, "rgb24")))
+        np.array(av.VideoFrame(64, 48, "yuv420p").to_ndarray(format="rgb24"))
+        decoder = FrameDecoder(square_mp4.path, "gray", shrink=2)
+        assert_same_frames(copied(DecodingProcess(decoder, ahead=4)), list(decoder))
+        assert cv2.getNumThreads() > 1 or os.cpu_count() == 1  # the parent's pool is as it was
 
     def test_a_ring_of_one(self, long_mp4):
         decoder = FrameDecoder(long_mp4.path, "gray", shrink=2)
