@@ -737,24 +737,53 @@ class TestMotionInputHandOver:
         add_arguments(parser)
         return parser.parse_args([*argv, "--quiet"])
 
-    def test_matching_frames_are_used(self, plain_mp4, tmp_path):
+    @staticmethod
+    def ended(ahead) -> bool:
+        # the decoding thread, or the decoding process, is over
+        return ahead.process.pid == 0 if hasattr(ahead, "process") else not ahead.frames._thread.is_alive()
+
+    @pytest.mark.parametrize("in_process", [False, True])
+    def test_matching_frames_are_used(self, plain_mp4, tmp_path, in_process):
+        from stn_stab.io.decode_process import fork_available
         from stn_stab.motion_input import MotionInput
 
-        ahead = MotionInput.start(plain_mp4.path)
+        if in_process and not fork_available():
+            pytest.skip("needs os.fork (Linux)")
+        ahead = MotionInput.start(plain_mp4.path, in_process=in_process)
         summary = stabilize_file.stabilize_file(self.parsed(plain_mp4.path, "-o", str(tmp_path / "o.mp4")), ahead)
         assert summary["frames"] == 10
-        assert ahead.decoded_all and ahead.frames._buffer.empty()  # all taken by the motion pass
-        assert not ahead.frames._thread.is_alive()
+        assert ahead.decoded_all and self.ended(ahead)
+        if not in_process:
+            assert ahead.frames._buffer.empty()  # all taken by the motion pass
 
-    def test_another_files_frames_are_replaced(self, plain_mp4, full_mp4, tmp_path, helpers):
+    @pytest.mark.parametrize("in_process", [False, True])
+    def test_another_files_frames_are_replaced(self, plain_mp4, full_mp4, tmp_path, helpers, in_process):
+        from stn_stab.io.decode_process import fork_available
         from stn_stab.motion_input import MotionInput
 
-        other = MotionInput.start(full_mp4.path)
+        if in_process and not fork_available():
+            pytest.skip("needs os.fork (Linux)")
+        other = MotionInput.start(full_mp4.path, in_process=in_process)
         output = str(tmp_path / "o.mp4")
         summary = stabilize_file.stabilize_file(self.parsed(plain_mp4.path, "-o", output), other)
         assert summary["frames"] == 10 and len(helpers.decoded_pts(output)) == 10
-        assert not other.frames._thread.is_alive()  # closed, not left running
+        assert self.ended(other)  # closed, not left running
 
+    @pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+    def test_the_process_and_the_thread_give_the_same_video(self, full_mp4, tmp_path):
+        from stn_stab.motion_input import MotionInput
+
+        outputs = []
+        for in_process in (False, True):
+            output = str(tmp_path / f"o_{in_process}.mp4")
+            ahead = MotionInput.start(full_mp4.path, cache_bytes=2 ** 26, in_process=in_process)
+            # whole-pixel shifts, encoded losslessly: x264's frame threads cannot make the two files differ
+            args = self.parsed(full_mp4.path, "-o", output, "--method", "translation-filter", "--crf", "0")
+            summary = stabilize_file.stabilize_file(args, ahead)
+            assert summary["frames_reused"] > 0  # the kept frames were rendered, not decoded again
+            with av.open(output) as container:
+                outputs.append(np.stack([frame.to_ndarray() for frame in container.decode(video=0)]))
+        assert outputs[0].shape == outputs[1].shape and np.array_equal(outputs[0], outputs[1])
 
     def test_the_render_pass_reuses_the_frames_kept(self, full_mp4, tmp_path, monkeypatch):
         import av
