@@ -47,17 +47,6 @@ def fork_available() -> bool:
     return hasattr(os, "fork") and sys.platform.startswith("linux")
 
 
-def image_shape(decoder: FrameDecoder) -> Tuple[int, ...]:
-    """The shape of every image ``decoder`` gives (see :class:`~stn_stab.io.decoding.FrameDecoder`)."""
-    width, height = decoder.output_size
-    pixel_format = decoder.config.pixel_format
-    if pixel_format == "yuv420p":
-        return (height * 3 // 2, width)
-    if pixel_format == "rgb24":
-        return (height, width, 3)
-    return (height, width)
-
-
 def same_images(a: FrameDecoder, b: FrameDecoder) -> bool:
     """Whether two decoders give equal images and timestamps (their thread counts do not matter)."""
     return (a.config.path, a.config.pixel_format, a.config.shrink, a.config.max_frames) == \
@@ -70,11 +59,12 @@ class _Slots:
     def __init__(self, memory: memoryview, offset: int, count: int, shape: Tuple[int, ...]) -> None:
         self.memory, self.offset, self.count, self.shape = memory, offset, count, shape
         self.image_bytes = int(np.prod(shape))
-        self.stride = _PTS + self.image_bytes
+        self.stride = self.slot_bytes(shape)
 
-    @property
-    def nbytes(self) -> int:
-        return self.count * self.stride
+    @staticmethod
+    def slot_bytes(shape: Tuple[int, ...]) -> int:
+        """Bytes of one slot holding an image of ``shape`` and its timestamp."""
+        return _PTS + int(np.prod(shape))
 
     def write(self, index: int, image: np.ndarray, pts: int) -> None:
         start = self.offset + (index % self.count) * self.stride
@@ -149,12 +139,13 @@ class DecodingProcess:
         self.decoder = decoder
         self._tail_decoder = tail_decoder
         # the mapping is sized by the images: 31 MB of motion slots for 720p shrunk by 3, plus the tail budget
-        self._frames = _Slots(memoryview(b""), _HEADER, ahead, image_shape(decoder))
-        num_tail = tail_bytes // (_PTS + int(np.prod(image_shape(tail_decoder)))) if tail_decoder else 0
-        self._tail = _Slots(memoryview(b""), _HEADER + self._frames.nbytes, num_tail,
-                            image_shape(tail_decoder) if tail_decoder else (0,))
-        self._mapping = mmap.mmap(-1, _HEADER + self._frames.nbytes + self._tail.nbytes)
-        self._frames.memory = self._tail.memory = memoryview(self._mapping)
+        tail_shape = tail_decoder.image_shape if tail_decoder is not None else (0,)
+        num_tail = tail_bytes // _Slots.slot_bytes(tail_shape) if tail_decoder is not None else 0
+        frames_bytes = ahead * _Slots.slot_bytes(decoder.image_shape)
+        self._mapping = mmap.mmap(-1, _HEADER + frames_bytes + num_tail * _Slots.slot_bytes(tail_shape))
+        memory = memoryview(self._mapping)
+        self._frames = _Slots(memory, _HEADER, ahead, decoder.image_shape)
+        self._tail = _Slots(memory, _HEADER + frames_bytes, num_tail, tail_shape)
         notify_r, notify_w = os.pipe()
         ack_r, ack_w = os.pipe()
         # OpenCV's thread pool, once used, would be copied without its threads, and the child's first resize
@@ -317,4 +308,4 @@ class _TailWriter:
         pass
 
 
-__all__: List[str] = ["DecodingProcess", "SharedFrameTail", "fork_available", "image_shape", "same_images"]
+__all__: List[str] = ["DecodingProcess", "SharedFrameTail", "fork_available", "same_images"]

@@ -99,6 +99,16 @@ class FrameDecoder:
         """``(width, height)`` of the images (the video's, divided by ``shrink``)."""
         return self.info.width // self.config.shrink, self.info.height // self.config.shrink
 
+    @property
+    def image_shape(self) -> Tuple[int, ...]:
+        """The shape of every image: ``(H, W, 3)``, ``(H, W)`` or ``(H * 3 // 2, W)`` (see the class)."""
+        width, height = self.output_size
+        if self.config.pixel_format == "yuv420p":
+            return (height * 3 // 2, width)
+        if self.config.pixel_format == "rgb24":
+            return (height, width, 3)
+        return (height, width)
+
     def __iter__(self) -> Iterator[Tuple[np.ndarray, int]]:
         return self.decode()
 
@@ -119,8 +129,8 @@ class FrameDecoder:
                 if cache is not None:
                     cache.add(frame)
                 # Frames are rescaled to the first frame's size should the resolution change mid-stream.
-                previous = self._frame_pts(frame, previous, index)
-                yield self._frame_array(frame, scaler), previous
+                image, previous = self.convert_one(frame, previous, index, scaler)
+                yield image, previous
                 index += 1
                 if index >= limit:
                     break

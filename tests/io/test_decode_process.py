@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stn_stab.io.decode_process import DecodingProcess, SharedFrameTail, fork_available, image_shape, same_images
+from stn_stab.io.decode_process import DecodingProcess, SharedFrameTail, fork_available, same_images
 from stn_stab.io.decoding import FrameDecoder
 from stn_stab.io.errors import CorruptVideoError
 
@@ -35,13 +35,7 @@ def child_is_gone(pid: int) -> bool:
     return False
 
 
-class TestImageShape:
-    @pytest.mark.parametrize("pixel_format, shrink, shape", [("rgb24", 1, (48, 64, 3)), ("luma", 2, (24, 32)),
-                                                             ("gray", 3, (16, 21)), ("yuv420p", 1, (72, 64))])
-    def test_matches_the_decoder(self, square_mp4, pixel_format, shrink, shape):
-        decoder = FrameDecoder(square_mp4.path, pixel_format, shrink)
-        assert image_shape(decoder) == shape == next(iter(decoder))[0].shape
-
+class TestSameImages:
     def test_same_images_ignores_threads(self, square_mp4):
         assert same_images(FrameDecoder(square_mp4.path, "yuv420p"), FrameDecoder(square_mp4.path, "yuv420p", 1, 1))
         assert not same_images(FrameDecoder(square_mp4.path, "yuv420p"), FrameDecoder(square_mp4.path, "rgb24"))

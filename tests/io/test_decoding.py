@@ -22,6 +22,12 @@ class TestFrameDecoder:
         assert stamps == [s for b in VideoReader(square_mp4.path, batch_size=8) for s in b.pts]
         assert len(set(np.diff(stamps))) == 1 and stamps[1] > stamps[0]  # constant frame rate
 
+    @pytest.mark.parametrize("pixel_format, shrink, shape", [("rgb24", 1, (48, 64, 3)), ("luma", 2, (24, 32)),
+                                                             ("gray", 3, (16, 21)), ("yuv420p", 1, (72, 64))])
+    def test_image_shape(self, square_mp4, pixel_format, shrink, shape):
+        decoder = FrameDecoder(square_mp4.path, pixel_format, shrink)
+        assert decoder.image_shape == shape == next(iter(decoder))[0].shape
+
     def test_equals_the_reader(self, square_mp4):
         decoder = FrameDecoder(square_mp4.path, "luma", shrink=2)
         mine = torch.stack([torch.from_numpy(np.array(image)) for image, _ in decoder])
