@@ -12,6 +12,7 @@ import re
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
@@ -206,6 +207,66 @@ def run_measured(cmd: Sequence[str], env: Optional[Dict[str, str]] = None,
     wall = time.perf_counter() - start
     rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
     return ProcessStats(wall, rss, proc.returncode, proc.stderr, "getrusage(RUSAGE_CHILDREN)")
+
+
+def _child_pids(pid: int) -> List[int]:
+    children: List[int] = []
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as fh:
+                children += [int(c) for c in fh.read().split()]
+    except OSError:  # ended meanwhile
+        pass
+    return children
+
+
+def _pss_kb(pid: int) -> Optional[int]:
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as fh:
+            for line in fh:
+                if line.startswith("Pss:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def tree_memory_supported() -> bool:
+    """Whether :func:`run_tree_memory` can measure here (Linux's ``smaps_rollup`` and ``children`` files)."""
+    return os.path.exists(f"/proc/{os.getpid()}/smaps_rollup") and os.path.exists(
+        f"/proc/{os.getpid()}/task/{os.getpid()}/children")
+
+
+def run_tree_memory(cmd: Sequence[str], env: Optional[Dict[str, str]] = None, cwd: Optional[str] = None,
+                    interval_s: float = 0.02) -> float:
+    """Run ``cmd`` to completion and return the peak, over time, of the summed PSS of its process tree (MB).
+
+    ``/usr/bin/time``'s maximum RSS is that of the largest single process, and counts shared pages whole: a
+    command that forks (our decoding process) or shares memory is judged better by the proportional set size
+    (shared pages split between the processes mapping them) summed over every process, sampled every
+    ``interval_s``. Reading ``smaps_rollup`` walks the page tables, which costs CPU: use it in a run of its own,
+    not in a timed one.
+
+    Raises:
+        RuntimeError: the command failed.
+    """
+    full_env = dict(os.environ)
+    full_env.update(env or {})
+    with tempfile.TemporaryFile() as errors:  # a file, not a pipe: a pipe left unread can fill and block
+        proc = subprocess.Popen(list(cmd), env=full_env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=errors)
+        peak_kb = 0
+        while proc.poll() is None:
+            tree, i = [proc.pid], 0
+            while i < len(tree):
+                tree += _child_pids(tree[i])
+                i += 1
+            peak_kb = max(peak_kb, sum(kb for kb in map(_pss_kb, tree) if kb is not None))
+            time.sleep(interval_s)
+        if proc.returncode != 0:
+            errors.seek(0)
+            message = errors.read().decode(errors="replace").strip()[-300:]
+            raise RuntimeError(f"{cmd[0]} exited with {proc.returncode}: {message}")
+    return peak_kb / 1024.0
 
 
 def ffmpeg_exe() -> str:

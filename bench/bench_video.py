@@ -46,6 +46,8 @@ from _common import (
     machine_info,
     markdown_table,
     run_measured,
+    run_tree_memory,
+    tree_memory_supported,
     write_report,
 )
 from kornia.geometry.transform import warp_perspective
@@ -208,24 +210,46 @@ def thread_env(threads: int) -> Dict[str, str]:
             "PYTHONPATH": REPO_ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
 
 
-def run_system(system: str, inp: str, out: str, workdir: str, threads: int) -> ProcessStats:
-    """Run one system as separate process(es) on ``inp``; wall time and peak RSS over all its passes."""
-    env = thread_env(threads)
+def system_commands(system: str, inp: str, out: str, workdir: str, threads: int) -> List[List[str]]:
+    """The command(s) that run one system on ``inp``, in order (vid.stab: detect, then transform)."""
     if system in ("vid.stab", "vid.stab-optzoom0"):
         trf = os.path.join(workdir, os.path.basename(out) + ".trf")
-        detect = run_measured(ffmpeg_command(inp, None, f"vidstabdetect=result={trf}", threads), env)
-        if detect.returncode != 0:
-            return detect
         options = ":optzoom=0" if system.endswith("optzoom0") else ""
-        transform = run_measured(ffmpeg_command(inp, out, f"vidstabtransform=input={trf}{options}", threads), env)
-        os.remove(trf)
-        return ProcessStats(detect.wall_s + transform.wall_s, max(detect.peak_rss_mb, transform.peak_rss_mb),
-                            transform.returncode, transform.stderr, transform.rss_source)
+        return [ffmpeg_command(inp, None, f"vidstabdetect=result={trf}", threads),
+                ffmpeg_command(inp, out, f"vidstabtransform=input={trf}{options}", threads)]
     if system == "deshake":
-        return run_measured(ffmpeg_command(inp, out, "deshake", threads), env)
+        return [ffmpeg_command(inp, out, "deshake", threads)]
     if system == "opencv-recipe":
-        return run_measured([sys.executable, os.path.abspath(__file__), "--opencv-recipe", inp, out], env)
-    return run_measured(ours_command(system, inp, out), env, cwd=REPO_ROOT)
+        return [[sys.executable, os.path.abspath(__file__), "--opencv-recipe", inp, out]]
+    return [ours_command(system, inp, out)]
+
+
+def run_system(system: str, inp: str, out: str, workdir: str, threads: int) -> ProcessStats:
+    """Run one system as separate process(es) on ``inp``; wall time and peak RSS over all its passes."""
+    runs: List[ProcessStats] = []
+    for cmd in system_commands(system, inp, out, workdir, threads):
+        runs.append(run_measured(cmd, thread_env(threads), cwd=REPO_ROOT))
+        if runs[-1].returncode != 0:
+            break
+    _remove_side_files(system, out, workdir)
+    last = runs[-1]
+    return ProcessStats(sum(r.wall_s for r in runs), max(r.peak_rss_mb for r in runs), last.returncode, last.stderr,
+                        last.rss_source)
+
+
+def system_tree_memory(system: str, inp: str, out: str, workdir: str, threads: int) -> float:
+    """Peak summed PSS of the process tree of one system (MB; the largest of its passes), :func:`run_tree_memory`."""
+    try:
+        return max(run_tree_memory(cmd, thread_env(threads), cwd=REPO_ROOT)
+                   for cmd in system_commands(system, inp, out, workdir, threads))
+    finally:
+        _remove_side_files(system, out, workdir)
+
+
+def _remove_side_files(system: str, out: str, workdir: str) -> None:
+    trf = os.path.join(workdir, os.path.basename(out) + ".trf")
+    if system.startswith("vid.stab") and os.path.exists(trf):
+        os.remove(trf)
 
 
 def _moving_average(curve: np.ndarray, radius: int) -> np.ndarray:
@@ -299,7 +323,11 @@ def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict
           f"start-up, model load, both passes; vid.stab: detect + transform), {args.threads} threads "
           "everywhere, libx264 veryfast crf 18 for every output. x vid.stab: fps relative to vid.stab "
           f"(> 1 = faster). Each system ran {args.repeats} times, in interleaved rounds (the machine's speed "
-          "drifts); the wall time is the median, the range the fastest and slowest run, the peak RSS the largest.",
+          "drifts); the wall time is the median, the range the fastest and slowest run, the peak RSS the largest "
+          "(`/usr/bin/time`: of the largest single process). *Per round*: vid.stab's wall divided by the system's "
+          "in the same round. *PSS of all its processes*: one more, untimed run of each system, sampling the "
+          "proportional set size of every process of the command every 20 ms (shared pages split between the "
+          "processes sharing them) and summing (our CLI forks a decoding process; `--no-tree-memory` skips it).",
           ""]
     # stn_stab's bytecode as an installed package has it (pip compiles what it installs; Python caches an editable
     # install's on first import), which PYTHONDONTWRITEBYTECODE, set on this project's machines, would prevent:
@@ -322,7 +350,8 @@ def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict
         longer = seconds > min(args.durations)
         timed = [s for s in systems if s not in ("oracle", "input")
                  and not (longer and s in METHODS and s not in long_methods)]
-        walls: Dict[str, List[float]] = {s: [] for s in timed}
+        # the wall of each round, None where it failed: a ratio compares two systems within one round
+        walls: Dict[str, List[Optional[float]]] = {s: [] for s in timed}
         # round robin: every system sees the same (shared, noisy) machine in each round
         for repeat in range(args.repeats):
             for system in timed:
@@ -333,6 +362,7 @@ def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict
                 row["returncode"] = row["returncode"] or stats.returncode
                 if stats.returncode != 0 or not os.path.isfile(out):
                     row["error"] = stats.stderr.strip()[-500:]
+                    walls[system].append(None)
                 else:
                     row["frames_out"] = probe_video(out).num_frames
                     os.remove(out)
@@ -341,17 +371,39 @@ def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict
                       f"{stats.peak_rss_mb:.0f} MB" + (f" FAILED: {row['error']}" if "error" in row else ""),
                       flush=True)
         for system, row in rows.items():
-            times = sorted(walls[system])
+            times = sorted(w for w in walls[system] if w is not None)
+            row["wall_s_rounds"] = walls[system]
             row["wall_s_runs"] = times
             row["wall_s"] = float(np.median(times)) if times else float("nan")
             row["fps"] = frames / row["wall_s"] if times else float("nan")
+            row["ratio_rounds"] = [b / w for b, w in zip(walls.get("vid.stab", []), walls[system], strict=False)
+                                   if b is not None and w is not None]
+        if args.tree_memory and tree_memory_supported():
+            for system, row in rows.items():  # untimed runs of their own: sampling /proc costs CPU
+                out = os.path.join(args.workdir, f"speed_out_{system}.mp4")
+                try:
+                    row["tree_pss_mb"] = system_tree_memory(system, clip, out, args.workdir, args.threads)
+                except RuntimeError as err:
+                    row["tree_pss_error"] = str(err)
+                if os.path.exists(out):
+                    os.remove(out)
+                print(f"  {seconds:g} s, memory run: {system}: {row.get('tree_pss_mb', float('nan')):.0f} MB PSS",
+                      flush=True)
         base = rows.get("vid.stab", {}).get("fps", float("nan"))
+
+        def per_round(ratios: List[float]) -> str:
+            if not ratios:
+                return "-"
+            return f"{float(np.median(ratios)):.2f} ({min(ratios):.2f}-{max(ratios):.2f})"
+
         table = [[_label(s), frames, r["wall_s"], f"{min(r['wall_s_runs'], default=float('nan')):.2f}-"
-                  f"{max(r['wall_s_runs'], default=float('nan')):.2f}", r["fps"], r["fps"] / base, r["peak_rss_mb"]]
+                  f"{max(r['wall_s_runs'], default=float('nan')):.2f}", r["fps"], r["fps"] / base,
+                  per_round(r["ratio_rounds"]), r["peak_rss_mb"], r.get("tree_pss_mb", float("nan"))]
                  for s, r in rows.items()]
         md += [f"### {seconds:g} s ({frames} frames)", "",
                markdown_table(["system", "frames", f"wall (s), median of {args.repeats}", "range (s)", "fps",
-                               "x vid.stab", "peak RSS (MB)"], table, 2),
+                               "x vid.stab", "x vid.stab per round: median (range)", "peak RSS (MB)",
+                               "peak PSS of all its processes (MB)"], table, 2),
                ""]
         data[f"{seconds:g}s"] = {"frames": frames, "clip": clip, "systems": rows}
     if len(args.durations) > 1:
@@ -492,6 +544,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     parser.add_argument("--speed-size", default="1280x720", help="speed clip size WxH (1280x720)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="speed: rounds over all systems; the median wall time is reported (3)")
+    parser.add_argument("--no-tree-memory", dest="tree_memory", action="store_false",
+                        help="speed: skip the extra, untimed run per system that measures the PSS of its processes")
     parser.add_argument("--quality-frames", type=int, default=None, help="cap the frames of each quality clip")
     parser.add_argument("--skip-speed", action="store_true")
     parser.add_argument("--skip-quality", action="store_true")
@@ -506,6 +560,7 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     parser.add_argument("--out", default=os.path.join(RESULTS_DIR, "video.md"), help="markdown report")
     parser.add_argument("--opencv-recipe", nargs=2, metavar=("INPUT", "OUTPUT"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    args.workdir = os.path.abspath(args.workdir)  # the systems run in the repository's folder
     if args.quality_frames is not None and args.quality_frames < 3:
         parser.error("--quality-frames must be >= 3")
     return args
