@@ -200,7 +200,10 @@ def ours_command(method: str, inp: str, out: str) -> List[str]:
 
 
 def ffmpeg_command(inp: str, out: Optional[str], vf: str, threads: int) -> List[str]:
+    """ffmpeg with ``threads`` threads; with none of its thread options (its defaults) when that is every core."""
     tail = ["-f", "null", "-"] if out is None else [*ENCODE, out]
+    if threads == os.cpu_count():
+        return [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-nostdin", "-y", "-i", inp, "-vf", vf, *tail]
     return [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-nostdin", "-y", "-threads", str(threads),
             "-i", inp, "-filter_threads", str(threads), "-vf", vf, "-threads", str(threads), *tail]
 
@@ -318,12 +321,14 @@ def write_oracle(clip: QualityClip, out: str) -> None:
 
 def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict]:
     width, height = (int(v) for v in args.speed_size.lower().split("x"))
+    threads_note = " (every core: ffmpeg with its default thread options)" if args.threads == os.cpu_count() else ""
     md = ["## Speed (end to end, file to file)", "",
           f"{width}x{height}, 30 fps; wall time from process start to the closed output file (our CLI: Python "
           f"start-up, model load, both passes; vid.stab: detect + transform), {args.threads} threads "
-          "everywhere, libx264 veryfast crf 18 for every output. x vid.stab: fps relative to vid.stab "
+          f"everywhere{threads_note}, libx264 veryfast crf 18 for every output. x vid.stab: fps relative to vid.stab "
           f"(> 1 = faster). Each system ran {args.repeats} times, in interleaved rounds (the machine's speed "
-          "drifts); the wall time is the median, the range the fastest and slowest run, the peak RSS the largest "
+          "drifts), each round starting one system later than the one before; the wall time is the median, the "
+          "range the fastest and slowest run, the peak RSS the largest "
           "(`/usr/bin/time`: of the largest single process). *Per round*: vid.stab's wall divided by the system's "
           "in the same round. *PSS of all its processes*: one more, untimed run of each system, sampling the "
           "proportional set size of every process of the command every 20 ms (shared pages split between the "
@@ -354,7 +359,10 @@ def speed(args: argparse.Namespace, systems: List[str]) -> Tuple[List[str], Dict
         walls: Dict[str, List[Optional[float]]] = {s: [] for s in timed}
         # round robin: every system sees the same (shared, noisy) machine in each round
         for repeat in range(args.repeats):
-            for system in timed:
+            # each round starts one system later: every system runs in every place of the order (a run can slow
+            # the next one down, e.g. while the kernel reclaims the memory of the one before)
+            shift = repeat % len(timed)
+            for system in timed[shift:] + timed[:shift]:
                 out = os.path.join(args.workdir, f"speed_out_{system}.mp4")
                 stats = run_system(system, clip, out, args.workdir, args.threads)
                 row = rows.setdefault(system, {"peak_rss_mb": 0.0, "returncode": 0})
