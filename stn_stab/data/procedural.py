@@ -645,13 +645,11 @@ def render_scene_video_stream(num_frames: int, height: int, width: int, generato
                               chunk_size: int = 16) -> SceneStream:
     """:func:`render_scene_video` rendered chunk by chunk, with the camera's true motion.
 
-    Takes the same arguments and draws the same random numbers (all of them at once, before the first chunk
-    is rendered), so concatenating the chunks gives exactly ``render_scene_video(...)``; only the canvas and
-    ``chunk_size`` frames are in memory at a time.
+    Takes the same arguments (``num_frames`` to ``dtype``: see :func:`render_scene_video`) and draws the same
+    random numbers (all of them at once, before the first chunk is rendered), so concatenating the chunks gives
+    exactly ``render_scene_video(...)``; only the canvas and ``chunk_size`` frames are in memory at a time.
 
     Args:
-        num_frames, height, width, generator, pan_px_per_frame, zoom_amplitude, zoom_period_frames, num_objects,
-            canvas_scale, dtype: as :func:`render_scene_video`.
         chunk_size: most frames per yielded chunk.
 
     Returns:
