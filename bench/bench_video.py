@@ -216,7 +216,7 @@ def thread_env(threads: int) -> Dict[str, str]:
 def system_commands(system: str, inp: str, out: str, workdir: str, threads: int) -> List[List[str]]:
     """The command(s) that run one system on ``inp``, in order (vid.stab: detect, then transform)."""
     if system in ("vid.stab", "vid.stab-optzoom0"):
-        trf = os.path.join(workdir, os.path.basename(out) + ".trf")
+        trf = _transforms_file(out, workdir)
         options = ":optzoom=0" if system.endswith("optzoom0") else ""
         return [ffmpeg_command(inp, None, f"vidstabdetect=result={trf}", threads),
                 ffmpeg_command(inp, out, f"vidstabtransform=input={trf}{options}", threads)]
@@ -249,8 +249,13 @@ def system_tree_memory(system: str, inp: str, out: str, workdir: str, threads: i
         _remove_side_files(system, out, workdir)
 
 
+def _transforms_file(out: str, workdir: str) -> str:
+    """vid.stab's transforms file (detect writes it, transform reads it) of the run that writes ``out``."""
+    return os.path.join(workdir, os.path.basename(out) + ".trf")
+
+
 def _remove_side_files(system: str, out: str, workdir: str) -> None:
-    trf = os.path.join(workdir, os.path.basename(out) + ".trf")
+    trf = _transforms_file(out, workdir)
     if system.startswith("vid.stab") and os.path.exists(trf):
         os.remove(trf)
 

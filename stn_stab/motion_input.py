@@ -107,10 +107,16 @@ class MotionInput:
         self.close()
 
 
+def renders_packed_i420(info: VideoInfo) -> bool:
+    """Whether the CLI's render pass on the CPU reads this video as packed I420 planes (``yuv420p``) and encodes
+    them as they are: an even-sized one. An odd-sized one is read in RGB."""
+    return info.width % 2 == 0 and info.height % 2 == 0
+
+
 def render_decoder(path: PathLike, info: VideoInfo) -> Optional[FrameDecoder]:
-    """The images of the CLI's render pass on the CPU, packed I420 (``yuv420p``); ``None`` for an odd-sized
-    video, which that pass reads in RGB."""
-    if info.width % 2 or info.height % 2:
+    """The images of the CLI's render pass on the CPU, packed I420 (``yuv420p``); ``None`` where that pass reads
+    RGB (:func:`renders_packed_i420`)."""
+    if not renders_packed_i420(info):
         return None
     return FrameDecoder(path, "yuv420p", info=info)
 

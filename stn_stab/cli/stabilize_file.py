@@ -25,7 +25,13 @@ from stn_stab.io.prefetch import prefetch
 from stn_stab.io.probe import ColorTags, VideoInfo, require_frames
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.motion.localization import fold_batch_norms
-from stn_stab.motion_input import MOTION_BATCH_FRAMES, MotionInput, ProcessMotionInput, motion_decoder
+from stn_stab.motion_input import (
+    MOTION_BATCH_FRAMES,
+    MotionInput,
+    ProcessMotionInput,
+    motion_decoder,
+    renders_packed_i420,
+)
 from stn_stab.planning import PathSmoothingPlanner
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
 from stn_stab.stabilizer import StabilizerModule, describe
@@ -364,7 +370,7 @@ def stabilize_file(args: argparse.Namespace,
 
         # pass 2: render and encode
         with _progress(num_frames, "2/2 render", show) as bar:
-            planar = device.type == "cpu" and info.width % 2 == 0 and info.height % 2 == 0
+            planar = device.type == "cpu" and renders_packed_i420(info)
             if planar:
                 # the decoded YUV planes are moved as they are and encoded as they are: no colour conversions
                 reader = VideoReader(args.input, batch_size=args.batch_size, dtype=torch.uint8,
