@@ -8,6 +8,7 @@ import sys
 from typing import List, Optional
 
 from stn_stab import __version__
+from stn_stab.cli.process import tune_command_line_process
 
 # command -> (module in stn_stab.cli with add_arguments(parser) and run(args) -> int, help)
 COMMANDS = {
@@ -39,13 +40,15 @@ def main(argv: Optional[List[str]] = None) -> int:
 
 
 def console_main() -> None:
-    """The process entry of ``stn-stab`` and ``python -m stn_stab``: :func:`main`, then a quick exit.
+    """The process entry of ``stn-stab`` and ``python -m stn_stab``: the process's settings
+    (:func:`stn_stab.cli.process.tune_command_line_process`), :func:`main`, then a quick exit.
 
     By the time :func:`main` returns, every output is closed and renamed. Tearing the interpreter down after
     that (torch's modules and libraries) took 0.4-0.5 s, 7 % of stabilising a 10 s 720p clip, so the process
     runs the ``atexit`` callbacks, flushes stdout and stderr, and ends with ``os._exit``. Usage errors
     (``SystemExit`` from argparse) exit the ordinary way.
     """
+    tune_command_line_process()
     code = main()
     atexit._run_exitfuncs()
     sys.stdout.flush()

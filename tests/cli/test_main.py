@@ -93,3 +93,21 @@ class TestSubprocess:
         assert proc.stdout.startswith(f"{output}: 10 frames, 96x72 -> ") and proc.stdout.endswith("\n")
         assert os.listdir(tmp_path) == ["out.mp4"]
         assert len(helpers.decoded_pts(str(output))) == 10
+
+
+class TestConsoleMain:
+    def test_tunes_the_process_before_main(self, monkeypatch):
+        import stn_stab.__main__ as entry
+
+        calls = []
+        monkeypatch.setattr(entry, "tune_command_line_process", lambda: calls.append("tune"))
+        monkeypatch.setattr(entry, "main", lambda: calls.append("main") or 3)
+
+        def fake_exit(code):
+            raise SystemExit(code)
+
+        monkeypatch.setattr(entry.os, "_exit", fake_exit)
+        with pytest.raises(SystemExit) as exit_info:
+            entry.console_main()
+        assert exit_info.value.code == 3
+        assert calls == ["tune", "main"]
