@@ -73,6 +73,7 @@ from stn_stab.systems import DEFAULT_METHOD, METHODS
 CROP_RATIO = 0.1          # our CLI's default border crop; every output is compared inside it
 ENCODE = ["-c:v", "libx264", "-preset", "veryfast", "-crf", "18", "-pix_fmt", "yuv420p", "-an"]
 BATCH = 16
+VIDSTAB_SYSTEMS = ("vid.stab", "vid.stab-optzoom0", "vid.stab-x264-defaults")
 
 #: quality clips: name -> (shared file, frames to use (None = all), static camera)
 CLIPS: Dict[str, Tuple[str, Optional[int], bool]] = {
@@ -199,9 +200,10 @@ def ours_command(method: str, inp: str, out: str) -> List[str]:
     return [sys.executable, "-m", "stn_stab", "stabilize", inp, "-o", out, "--method", name, "--quiet"] + extra
 
 
-def ffmpeg_command(inp: str, out: Optional[str], vf: str, threads: int) -> List[str]:
-    """ffmpeg with ``threads`` threads; with none of its thread options (its defaults) when that is every core."""
-    tail = ["-f", "null", "-"] if out is None else [*ENCODE, out]
+def ffmpeg_command(inp: str, out: Optional[str], vf: str, threads: int, encode: Sequence[str] = ENCODE) -> List[str]:
+    """ffmpeg with ``threads`` threads; with none of its thread options (its defaults) when that is every core.
+    ``encode``: the output options (default: :data:`ENCODE`, every output's; empty: ffmpeg's own defaults)."""
+    tail = ["-f", "null", "-"] if out is None else [*encode, out]
     if threads == os.cpu_count():
         return [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-nostdin", "-y", "-i", inp, "-vf", vf, *tail]
     return [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-nostdin", "-y", "-threads", str(threads),
@@ -215,11 +217,13 @@ def thread_env(threads: int) -> Dict[str, str]:
 
 def system_commands(system: str, inp: str, out: str, workdir: str, threads: int) -> List[List[str]]:
     """The command(s) that run one system on ``inp``, in order (vid.stab: detect, then transform)."""
-    if system in ("vid.stab", "vid.stab-optzoom0"):
+    if system in VIDSTAB_SYSTEMS:
         trf = _transforms_file(out, workdir)
         options = ":optzoom=0" if system.endswith("optzoom0") else ""
+        # the literal `ffmpeg -i IN -vf vidstabtransform OUT.mp4`: ffmpeg's libx264 defaults (preset medium, CRF 23)
+        encode = [] if system == "vid.stab-x264-defaults" else ENCODE
         return [ffmpeg_command(inp, None, f"vidstabdetect=result={trf}", threads),
-                ffmpeg_command(inp, out, f"vidstabtransform=input={trf}{options}", threads)]
+                ffmpeg_command(inp, out, f"vidstabtransform=input={trf}{options}", threads, encode)]
     if system == "deshake":
         return [ffmpeg_command(inp, out, "deshake", threads)]
     if system == "opencv-recipe":
@@ -538,6 +542,7 @@ def _label(system: str) -> str:
     if system in METHODS:
         return f"ours: {system}" + (" (default)" if system == DEFAULT_METHOD else "")
     return {"vid.stab": "vid.stab (ffmpeg, defaults)", "vid.stab-optzoom0": "vid.stab (optzoom=0: no zoom)",
+            "vid.stab-x264-defaults": "vid.stab, ffmpeg's own encoder defaults (x264 medium, CRF 23)",
             "deshake": "deshake (ffmpeg, defaults)",
             "opencv-recipe": "OpenCV flow recipe (r = 30)", "oracle": "oracle (true motion)",
             "input": "input (unstabilised)"}.get(system, system)
@@ -564,7 +569,9 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     parser.add_argument("--skip-quality", action="store_true")
     parser.add_argument("--no-peers", action="store_true", help="only our systems (and oracle / input)")
     parser.add_argument("--peers", nargs="+", default=["vid.stab", "deshake", "opencv-recipe"],
-                        choices=["vid.stab", "deshake", "opencv-recipe"], help="the peers to run (all three)")
+                        choices=["vid.stab", "deshake", "opencv-recipe", "vid.stab-x264-defaults"],
+                        help="the peers to run (vid.stab deshake opencv-recipe); vid.stab-x264-defaults, speed only: "
+                             "vid.stab's output encoded with ffmpeg's libx264 defaults instead of every other output's")
     parser.add_argument("--threads", type=int, default=2, help="threads of every system (2)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the shakes (0)")
     parser.add_argument("--workdir", default=os.path.join(tempfile.gettempdir(), "stn_stab_bench_video"),
@@ -604,7 +611,9 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         md += part
     if not args.skip_quality:
         print("quality:", flush=True)
-        quality_peers = peers[:1] + ["vid.stab-optzoom0"] + peers[1:] if peers else []
+        # every quality output is encoded alike, so the peer with ffmpeg's own encoder defaults is for speed only
+        peers_alike = [p for p in peers if p != "vid.stab-x264-defaults"]
+        quality_peers = peers_alike[:1] + ["vid.stab-optzoom0"] + peers_alike[1:] if peers_alike else []
         part, data["quality"] = quality(args, ["input", "oracle", *quality_peers, *args.methods])
         md += part
     markdown = "\n".join(md)
