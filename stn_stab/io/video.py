@@ -459,13 +459,16 @@ class VideoWriter:
 
     def _encode(self, images: np.ndarray, pix_fmt: str, pts: Optional[List[int]]) -> None:
         self._with_pts = pts is not None
+        # packed I420 goes to the encoder as it is, without a copy (x264 copies each picture into frames of its
+        # own): the same bytes out, one copy of every frame less (measured: within the noise end to end)
+        make_frame = av.VideoFrame.from_numpy_buffer if pix_fmt == "yuv420p" else av.VideoFrame.from_ndarray
         try:
             for i in range(images.shape[0]):
                 if pts is not None:
                     stamp = int(pts[i])
                 else:  # frame number -> time_base units (the identity when time_base == 1 / fps)
                     stamp = round(self.frames_written / (self.fps * self.time_base))
-                frame = av.VideoFrame.from_ndarray(images[i], format=pix_fmt)
+                frame = make_frame(images[i], format=pix_fmt)
                 frame.pts = stamp
                 frame.time_base = self.time_base
                 for packet in self._stream.encode(frame):

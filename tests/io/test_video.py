@@ -570,6 +570,23 @@ class TestPlanarFormats:
         np.testing.assert_array_equal(reference_planes(out), planes.numpy())
         assert probe_video(out).color == info.color
 
+    def test_write_yuv420_odd_chroma_width_and_reused_buffer(self, helpers, tmp_path):
+        # the planes go to the encoder without a copy: rows of an odd chroma width (33) are unaligned, and the
+        # caller may overwrite its buffer as soon as write_yuv420 returns
+        source = helpers.noise_frames(6, height=50, width=66, seed=5)
+        src_path = str(tmp_path / "src.mkv")
+        with VideoWriter(src_path, 25, 66, 50, crf=0) as writer:
+            writer.write(torch.from_numpy(source).permute(0, 3, 1, 2))
+        planes = torch.from_numpy(reference_planes(src_path))
+        out = str(tmp_path / "out.mkv")
+        buffer = torch.empty_like(planes[:1])
+        with VideoWriter(out, 25, 66, 50, crf=0, color=probe_video(src_path).color) as writer:
+            for i in range(planes.shape[0]):
+                buffer.copy_(planes[i:i + 1])
+                writer.write_yuv420(buffer, pts=[i])
+                buffer.fill_(0)
+        np.testing.assert_array_equal(reference_planes(out), planes.numpy())
+
     def test_color_tags_are_stored(self, helpers, tmp_path):
         from stn_stab.io.probe import ColorTags
 
