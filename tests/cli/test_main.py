@@ -102,6 +102,8 @@ class TestConsoleMain:
         calls = []
         monkeypatch.setattr(entry, "tune_command_line_process", lambda: calls.append("tune"))
         monkeypatch.setattr(entry, "main", lambda: calls.append("main") or 3)
+        # the real atexit callbacks must not run inside pytest: torch's would unregister its operators
+        monkeypatch.setattr(entry.atexit, "_run_exitfuncs", lambda: calls.append("atexit"))
 
         def fake_exit(code):
             raise SystemExit(code)
@@ -110,4 +112,4 @@ class TestConsoleMain:
         with pytest.raises(SystemExit) as exit_info:
             entry.console_main()
         assert exit_info.value.code == 3
-        assert calls == ["tune", "main"]
+        assert calls == ["tune", "main", "atexit"]
