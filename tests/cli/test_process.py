@@ -32,6 +32,15 @@ def _run_probe(**env_overrides: str) -> str:
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and prctl are Linux's")
 
 
+def _numpy_uses_openblas() -> bool:
+    import numpy
+
+    try:
+        return "openblas" in numpy.__config__.CONFIG["Build Dependencies"]["blas"]["name"].lower()
+    except (AttributeError, KeyError, TypeError):
+        return False
+
+
 class TestTuneCommandLineProcess:
     @linux_only
     def test_no_huge_pages_and_no_blas_threads(self):
@@ -42,6 +51,8 @@ class TestTuneCommandLineProcess:
 
     @linux_only
     def test_the_users_blas_threads_win(self):
+        if not _numpy_uses_openblas():  # another BLAS (MKL, ...) may start no threads at import
+            pytest.skip("numpy is not built with OpenBLAS")
         _, threads = _run_probe(OPENBLAS_NUM_THREADS="2").split(",")
         assert int(threads) >= 2
 
