@@ -260,7 +260,7 @@ def _transforms_file(out: str, workdir: str) -> str:
 
 def _remove_side_files(system: str, out: str, workdir: str) -> None:
     trf = _transforms_file(out, workdir)
-    if system.startswith("vid.stab") and os.path.exists(trf):
+    if system in VIDSTAB_SYSTEMS and os.path.exists(trf):
         os.remove(trf)
 
 

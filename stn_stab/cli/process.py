@@ -30,6 +30,7 @@ def disable_transparent_huge_pages() -> bool:
     if not sys.platform.startswith("linux"):
         return False
     try:
+        # not stn_stab.io.memory's libc loader: importing stn_stab.io would load numpy before the settings
         libc = ctypes.CDLL(None, use_errno=True)
         return libc.prctl(_PR_SET_THP_DISABLE, 1, 0, 0, 0) == 0
     except (OSError, AttributeError):

@@ -149,6 +149,14 @@ def temporary_files(folder: str) -> List[str]:
     return sorted(name for name in os.listdir(folder) if ".tmp" in name)
 
 
+def subprocess_env(**overrides: str) -> dict:
+    """This process's environment for a fresh ``python`` that imports stn_stab from this checkout, with
+    ``overrides``."""
+    repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    return dict(os.environ, **overrides,
+                PYTHONPATH=os.pathsep.join(filter(None, [repo, os.environ.get("PYTHONPATH")])))
+
+
 def run_main(argv: Sequence[str]) -> SimpleNamespace:
     """``stn_stab.__main__.main(argv)`` in-process: exit code, stdout, stderr and stderr's lines."""
     from stn_stab.__main__ import main
@@ -193,7 +201,8 @@ def helpers() -> SimpleNamespace:
     return SimpleNamespace(scene_frames=scene_frames, encode_clip=encode_clip, sha256=sha256,
                            decoded_pts=decoded_pts, audio_facts=audio_facts, vfr_pts=list(VFR_PTS),
                            run_main=run_main, run_stabilize=run_stabilize,
-                           assert_one_line_error=assert_one_line_error, temporary_files=temporary_files)
+                           assert_one_line_error=assert_one_line_error, temporary_files=temporary_files,
+                           subprocess_env=subprocess_env)
 
 
 @pytest.fixture(scope="session")

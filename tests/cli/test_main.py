@@ -71,8 +71,7 @@ class TestSubprocess:
     def test_bad_input_gives_one_line_and_exit_2(self, garbage_mp4, tmp_path, helpers):
         output = tmp_path / "out.mp4"
         digest = helpers.sha256(garbage_mp4)
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
-                   OMP_NUM_THREADS="1")
+        env = helpers.subprocess_env(OMP_NUM_THREADS="1")
         proc = subprocess.run([sys.executable, "-m", "stn_stab", "stabilize", garbage_mp4, "-o", str(output)],
                               capture_output=True, text=True, timeout=120, env=env, cwd=str(tmp_path))
         assert proc.returncode == 2
@@ -85,8 +84,7 @@ class TestSubprocess:
     def test_success_keeps_the_output_and_the_summary(self, plain_mp4, tmp_path, helpers):
         # the process ends with os._exit after main(): the video and the summary line must be complete by then
         output = tmp_path / "out.mp4"
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
-                   OMP_NUM_THREADS="1")
+        env = helpers.subprocess_env(OMP_NUM_THREADS="1")
         proc = subprocess.run([sys.executable, "-m", "stn_stab", "stabilize", plain_mp4.path, "-o", str(output)],
                               capture_output=True, text=True, timeout=300, env=env, cwd=str(tmp_path))
         assert proc.returncode == 0, proc.stderr

@@ -3,13 +3,10 @@
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
 from stn_stab.cli import process
-
-REPO = Path(__file__).resolve().parents[2]
 
 _PROBE = """
 import sys
@@ -21,9 +18,10 @@ print(status.get("THP_enabled", "?").strip(), status["Threads"].strip(), sep=","
 """
 
 
-def _run_probe(**env_overrides: str) -> str:
-    env = {key: value for key, value in os.environ.items() if key != "OPENBLAS_NUM_THREADS"}
-    env.update(env_overrides, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+def _run_probe(helpers, **env_overrides: str) -> str:
+    env = helpers.subprocess_env(**env_overrides)
+    if "OPENBLAS_NUM_THREADS" not in env_overrides:
+        env.pop("OPENBLAS_NUM_THREADS", None)
     proc = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=120, env=env)
     assert proc.returncode == 0, proc.stderr
     return proc.stdout.strip()
@@ -43,17 +41,17 @@ def _numpy_uses_openblas() -> bool:
 
 class TestTuneCommandLineProcess:
     @linux_only
-    def test_no_huge_pages_and_no_blas_threads(self):
-        thp_enabled, threads = _run_probe().split(",")
+    def test_no_huge_pages_and_no_blas_threads(self, helpers):
+        thp_enabled, threads = _run_probe(helpers).split(",")
         if thp_enabled != "?":  # the field exists since Linux 5.0
             assert thp_enabled == "0"
         assert threads == "1"
 
     @linux_only
-    def test_the_users_blas_threads_win(self):
+    def test_the_users_blas_threads_win(self, helpers):
         if not _numpy_uses_openblas():  # another BLAS (MKL, ...) may start no threads at import
             pytest.skip("numpy is not built with OpenBLAS")
-        _, threads = _run_probe(OPENBLAS_NUM_THREADS="2").split(",")
+        _, threads = _run_probe(helpers, OPENBLAS_NUM_THREADS="2").split(",")
         assert int(threads) >= 2
 
     def test_sets_blas_threads_only_by_default(self, monkeypatch):
