@@ -1,5 +1,6 @@
 """Copying the audio track of one file into a video being written (used by :class:`VideoWriter`)."""
 
+import io
 import os
 from fractions import Fraction
 from typing import Optional, Union
@@ -10,20 +11,50 @@ import av.error
 from stn_stab.io.errors import CorruptVideoError
 from stn_stab.io.probe import ffmpeg_reason, open_input
 
-__all__ = ["AudioPassthrough"]
+__all__ = ["AudioPassthrough", "muxer_takes_stream"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 
 _AAC_LAYOUTS = {1: "mono", 2: "stereo", 3: "3.0", 4: "4.0", 5: "5.0", 6: "5.1", 8: "7.1"}
 
 
+def _add_copy_of(output: "av.container.OutputContainer", stream: "av.stream.Stream") -> "av.stream.Stream":
+    if hasattr(output, "add_stream_from_template"):  # PyAV >= 13
+        return output.add_stream_from_template(stream)
+    return output.add_stream(template=stream)
+
+
+def muxer_takes_stream(format_name: str, stream: "av.stream.Stream") -> bool:
+    """Whether the muxer ``format_name`` (e.g. ``"mov"``) can hold an unchanged copy of ``stream``'s packets.
+
+    The muxer's ``supported_codecs`` is not enough: ``mov`` lists FLAC and Opus but refuses them when it writes
+    its header (FFmpeg allows them in MP4 only), and ``mp4`` refuses TrueHD as experimental. So the copy is
+    tried on an empty in-memory file of that format, header included.
+
+    Args:
+        format_name: an FFmpeg muxer, as ``OutputContainer.format.name`` gives it.
+        stream: an input stream.
+    """
+    probe = av.open(io.BytesIO(), "w", format=format_name)
+    try:
+        if stream.codec_context.name not in probe.supported_codecs:
+            return False
+        _add_copy_of(probe, stream)
+        probe.start_encoding()
+        return True
+    except (av.error.FFmpegError, ValueError):
+        return False
+    finally:
+        probe.close()
+
+
 class AudioPassthrough:
     """Remux the first audio stream of ``source`` into ``output``, packet by packet.
 
     The packets are copied unchanged (no re-encode; timestamps are rescaled by the muxer from the source
-    stream's time base to the output's). When the output container cannot hold the source codec (checked
-    with ``output.supported_codecs``, e.g. ``pcm_u8`` in ``.mp4``) the audio is decoded and re-encoded to
-    AAC instead, at the nearest sample rate AAC supports; :attr:`reencoded` tells which path was taken.
+    stream's time base to the output's). When the output container cannot hold the source codec
+    (:func:`muxer_takes_stream`: e.g. ``pcm_u8`` in ``.mp4``, FLAC in ``.mov``) the audio is decoded and
+    re-encoded to AAC instead, at the nearest sample rate AAC supports; :attr:`reencoded` tells which path was taken.
     All audio packets are kept, even past the end of the video.
 
     Packets are written in time order interleaved with the video: the writer calls :meth:`mux_until` with
@@ -53,12 +84,8 @@ class AudioPassthrough:
             return
         try:
             self._in_stream = self._input.streams.audio[0]
-            codec = self._in_stream.codec_context.name
-            if codec in output.supported_codecs:
-                if hasattr(output, "add_stream_from_template"):  # PyAV >= 13
-                    self._out_stream = output.add_stream_from_template(self._in_stream)
-                else:
-                    self._out_stream = output.add_stream(template=self._in_stream)
+            if muxer_takes_stream(output.format.name, self._in_stream):
+                self._out_stream = _add_copy_of(output, self._in_stream)
             else:
                 self.reencoded = True
                 self._out_stream = self._add_aac_stream(output)

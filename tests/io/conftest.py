@@ -203,6 +203,13 @@ def pcm_u8_mkv(clip_dir) -> Clip:
 
 
 @pytest.fixture(scope="session")
+def flac_mkv(clip_dir) -> Clip:
+    """25 frames plus 1 s of stereo FLAC: MP4 and Matroska hold it, MOV lists it but refuses it."""
+    audio = dict(codec="flac", rate=44100, layout="stereo", seconds=1.0)
+    return encode_video(os.path.join(clip_dir, "flac.mkv"), moving_square(25), audio=audio)
+
+
+@pytest.fixture(scope="session")
 def audio_only_m4a(clip_dir) -> str:
     return encode_audio_only(os.path.join(clip_dir, "audio_only.m4a"))
 

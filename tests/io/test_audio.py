@@ -1,13 +1,21 @@
+import io
+
 import av
 import pytest
 
-from stn_stab.io.audio import AudioPassthrough
+from stn_stab.io.audio import AudioPassthrough, muxer_takes_stream
 from stn_stab.io.errors import NotAVideoError
 
 
 def source_audio_times(path):
     with av.open(path) as container:
         return [float(p.dts * p.time_base) for p in container.demux(audio=0) if p.size > 0]
+
+
+def audio_codecs(path):
+    with av.open(path) as container:
+        return [(stream.codec_context.name, sum(p.size > 0 for p in container.demux(stream)))
+                for stream in container.streams.audio]
 
 
 def open_output(path):
@@ -64,3 +72,44 @@ class TestAudioPassthrough:
         with pytest.raises(NotAVideoError):
             AudioPassthrough(garbage_mp4, output)
         output.close()
+
+    def test_reencodes_a_codec_the_muxer_lists_but_refuses(self, tmp_path, flac_mkv):
+        path = str(tmp_path / "out.mov")
+        output, _ = open_output(path)
+        audio = AudioPassthrough(flac_mkv.path, output)
+        assert audio.reencoded
+        audio.finish()  # the first packet writes the header: a copied FLAC stream would fail here
+        output.close()
+        assert audio_codecs(path) == [("aac", audio.packets_written)]
+
+    def test_copies_that_codec_where_the_muxer_takes_it(self, tmp_path, flac_mkv):
+        path = str(tmp_path / "out.mp4")
+        output, _ = open_output(path)
+        audio = AudioPassthrough(flac_mkv.path, output)
+        assert not audio.reencoded
+        audio.finish()
+        output.close()
+        assert audio_codecs(path) == [("flac", audio.packets_written)]
+
+
+class TestMuxerTakesStream:
+    @pytest.mark.parametrize(("muxer", "expected"), [("mp4", True), ("matroska", True), ("mov", False)])
+    def test_flac(self, flac_mkv, muxer, expected):
+        with av.open(flac_mkv.path) as source:
+            assert muxer_takes_stream(muxer, source.streams.audio[0]) is expected
+
+    def test_listed_is_not_enough(self, flac_mkv):
+        # the case the header write is there for: mov's codec list has FLAC
+        with av.open(io.BytesIO(), "w", format="mov") as mov:
+            assert "flac" in mov.supported_codecs
+        with av.open(flac_mkv.path) as source:
+            assert not muxer_takes_stream("mov", source.streams.audio[0])
+
+    def test_unlisted_codec(self, pcm_u8_mkv):
+        with av.open(pcm_u8_mkv.path) as source:
+            assert not muxer_takes_stream("mp4", source.streams.audio[0])
+
+    def test_aac_everywhere_the_cli_writes(self, audio_mp4):
+        with av.open(audio_mp4.path) as source:
+            stream = source.streams.audio[0]
+            assert all(muxer_takes_stream(muxer, stream) for muxer in ("mp4", "ipod", "mov", "matroska"))
