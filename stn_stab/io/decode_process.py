@@ -20,6 +20,7 @@ own (:class:`~stn_stab.io.decoding.FrameDecoder`), not PyAV's shared one. Where 
 :func:`fork_available` is ``False`` and callers use a thread.
 """
 
+import gc
 import itertools
 import mmap
 import os
@@ -173,6 +174,10 @@ class DecodingProcess:
     # the child ----------------------------------------------------------------------------------------------
 
     def _run_child(self, notify_w: int, ack_r: int) -> None:
+        # Garbage the parent had not collected yet is copied too. Collected here, a PyAV codec context in it would
+        # join its decoding threads, which the child does not have, and wait forever (seen in the test suite):
+        # the objects inherited are left to the parent, the child collects only its own.
+        gc.freeze()
         code = 1
         try:
             signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends the child

@@ -1,5 +1,6 @@
 """DecodingProcess: a FrameDecoder's frames decoded in a forked child into shared memory."""
 
+import gc
 import os
 import time
 
@@ -122,6 +123,38 @@ class TestDecodingProcess:
         with pytest.warns(RuntimeWarning, match="ended after 21 of the 40 frames"):
             got = copied(DecodingProcess(FrameDecoder(path, "luma"), ahead=64))
         assert len(got) == 21
+
+    def test_the_child_leaves_the_parents_garbage_alone(self, tmp_path, square_mp4, monkeypatch):
+        # the parent's uncollected garbage is copied into the child; collecting it there once hung the suite
+        # (a PyAV codec context in it joined decoding threads the child does not have)
+        marker = tmp_path / "collected_in"
+        parent = os.getpid()
+
+        class Finalized:
+            def __del__(self):
+                marker.write_text("child" if os.getpid() != parent else "parent")
+
+        real_decode = FrameDecoder.decode
+
+        def collecting_decode(decoder, *args, **kwargs):
+            gc.collect()  # in the child: what a collection there would find
+            return real_decode(decoder, *args, **kwargs)
+
+        monkeypatch.setattr(FrameDecoder, "decode", collecting_decode)
+        was_enabled = gc.isenabled()
+        gc.disable()  # so that the cycle is still there when the child is forked
+        try:
+            cycle = [Finalized()]
+            cycle.append(cycle)
+            del cycle
+            got = copied(DecodingProcess(FrameDecoder(square_mp4.path, "luma"), ahead=64))
+        finally:
+            if was_enabled:
+                gc.enable()
+        assert len(got) == 30
+        assert not marker.exists()
+        gc.collect()
+        assert marker.read_text() == "parent"
 
     def test_close_ends_the_child_at_once(self, long_mp4):
         process = DecodingProcess(FrameDecoder(long_mp4.path, "rgb24"), ahead=1)
