@@ -387,7 +387,8 @@ def stabilize_file(args: argparse.Namespace,
             color = planar_color(info) if planar else None
             with VideoWriter(args.output, fps=info.fps_fraction if fps == info.fps else fps, width=out_w,
                              height=out_h, crf=args.crf, time_base=info.time_base, rotation=info.rotation or None,
-                             audio_from=args.input if info.has_audio else None, color=color) as writer:
+                             audio_from=args.input if info.has_audio else None, color=color,
+                             sample_aspect_ratio=info.sample_aspect_ratio) as writer:
                 write = writer.write_yuv420 if planar else writer.write
                 black = 0 if color is not None and color.full_range else 16
                 start = 0

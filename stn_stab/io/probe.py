@@ -98,6 +98,8 @@ class VideoInfo:
         audio: the first audio stream, ``None`` when the file has none.
         stream_index: index of the video stream in the container.
         color: colour tags of the first frame (``None`` when none decoded).
+        sample_aspect_ratio: the shape of one pixel, width / height, where the stream states it (e.g.
+            ``Fraction(8, 9)`` for 720x480 DV shown at 4:3); ``None`` where it states none (square pixels).
     """
 
     path: str
@@ -118,6 +120,7 @@ class VideoInfo:
     audio: Optional[AudioInfo]
     stream_index: int
     color: Optional[ColorTags] = None
+    sample_aspect_ratio: Optional[Fraction] = None
 
     @property
     def has_audio(self) -> bool:
@@ -243,6 +246,11 @@ def _pixel_format_facts(pix_fmt: Optional[str]) -> Tuple[int, bool]:
     return max(int(c.bits) for c in components), any(bool(c.is_alpha) for c in components)
 
 
+def _sample_aspect_ratio(stream: "av.video.stream.VideoStream") -> Optional[Fraction]:
+    sar = stream.sample_aspect_ratio or stream.codec_context.sample_aspect_ratio
+    return Fraction(sar) if sar else None  # FFmpeg's 0/1 (and PyAV's None) mean unstated
+
+
 def _rotation(frame: Optional["av.VideoFrame"], stream: "av.video.stream.VideoStream") -> int:
     # PyAV >= 13 reads the display matrix that FFmpeg attaches to decoded frames; older FFmpeg builds
     # exposed a clockwise 'rotate' tag instead.
@@ -359,4 +367,5 @@ def probe_video(path: PathLike, min_frames: int = 1) -> VideoInfo:
             audio=_audio_info(container),
             stream_index=stream.index,
             color=ColorTags.of(first_frame) if first_frame is not None else None,
+            sample_aspect_ratio=_sample_aspect_ratio(stream),
         )

@@ -265,6 +265,8 @@ class VideoWriter:
         options: extra encoder options, e.g. ``{"qp": "0"}``.
         color: colour tags (matrix, range, primaries, transfer) to store: the input's (``info.color``) when
             its YUV planes are written as they are (:meth:`write_yuv420`); ``None``: unspecified.
+        sample_aspect_ratio: the shape of a pixel to store (``info.sample_aspect_ratio``: a crop keeps the
+            input's, so players show the output as wide as the input); ``None``: unstated (square).
 
     Raises:
         TypeError, ValueError: bad arguments.
@@ -293,6 +295,7 @@ class VideoWriter:
         audio_from: Optional[PathLike] = None,
         options: Optional[Dict[str, str]] = None,
         color: Optional[ColorTags] = None,
+        sample_aspect_ratio: Optional[Fraction] = None,
     ) -> None:
         self.path = os.fspath(path)
         self.fps = _to_fraction("fps", fps)
@@ -304,6 +307,8 @@ class VideoWriter:
             if time_base <= 0:
                 raise ValueError(f"time_base must be positive, got {time_base}")
         self.time_base = Fraction(time_base) if time_base is not None else 1 / self.fps
+        self.sample_aspect_ratio = (None if sample_aspect_ratio is None
+                                    else _to_fraction("sample_aspect_ratio", sample_aspect_ratio))
         try:
             av.VideoFormat(pix_fmt)
         except (ValueError, av.error.FFmpegError) as err:
@@ -337,6 +342,8 @@ class VideoWriter:
                 # frame-parallel encoding, as the ffmpeg command line does (PyAV's default is slice threads):
                 # 720p x264 veryfast encodes ~20 % faster on 2 cores
                 stream.codec_context.thread_type = "FRAME"
+            if self.sample_aspect_ratio is not None:
+                stream.codec_context.sample_aspect_ratio = self.sample_aspect_ratio
             if color is not None:
                 for name, value in color._asdict().items():
                     setattr(stream.codec_context, name, value)

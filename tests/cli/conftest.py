@@ -71,7 +71,7 @@ def require_encoder(name: str) -> None:
 def encode_clip(path: str, frames: np.ndarray, codec: str = "libx264", pix_fmt: str = "yuv420p",
                 fps: Fraction = Fraction(25), pts: Optional[Sequence[int]] = None,
                 time_base: Optional[Fraction] = None, rotation: Optional[int] = None,
-                audio_seconds: Optional[float] = None) -> Clip:
+                audio_seconds: Optional[float] = None, sample_aspect_ratio: Optional[Fraction] = None) -> Clip:
     """Encode ``frames`` ``(T, H, W, 3 or 4)`` with PyAV; ``audio_seconds`` adds a stereo AAC 440 Hz sine."""
     require_encoder(codec)
     time_base = time_base or 1 / fps
@@ -88,6 +88,8 @@ def encode_clip(path: str, frames: np.ndarray, codec: str = "libx264", pix_fmt: 
                 if not hasattr(stream, "set_display_rotation"):
                     pytest.skip("this PyAV cannot write a display matrix")
                 stream.set_display_rotation(rotation)
+            if sample_aspect_ratio is not None:
+                stream.codec_context.sample_aspect_ratio = sample_aspect_ratio
             audio = None
             if audio_seconds is not None:
                 require_encoder("aac")
@@ -218,9 +220,11 @@ def plain_mp4(clip_dir) -> Clip:
 
 @pytest.fixture(scope="session")
 def full_mp4(clip_dir) -> Clip:
-    """12 shaky frames at irregular times (VFR, 1/12800 s), 90 degree display rotation, 1 s of stereo AAC."""
+    """12 shaky frames at irregular times (VFR, 1/12800 s), 90 degree display rotation, 1 s of stereo AAC,
+    8:9 pixels."""
     return encode_clip(os.path.join(clip_dir, "full.mp4"), scene_frames(len(VFR_PTS), seed=1, shaky=True), pts=VFR_PTS,
-                       time_base=Fraction(1, 12800), rotation=90, audio_seconds=1.0)
+                       time_base=Fraction(1, 12800), rotation=90, audio_seconds=1.0,
+                       sample_aspect_ratio=Fraction(8, 9))
 
 
 @pytest.fixture(scope="session")

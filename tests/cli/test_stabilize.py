@@ -10,6 +10,7 @@ import math
 import os
 import re
 import struct
+from fractions import Fraction
 
 import av
 import cv2
@@ -84,6 +85,10 @@ class TestOutput:
 
     def test_rotation_kept(self, full_run):
         assert probe_video(full_run.output).rotation == 90
+
+    def test_pixel_shape_kept(self, full_run, full_mp4):
+        assert probe_video(full_mp4.path).sample_aspect_ratio == Fraction(8, 9)
+        assert probe_video(full_run.output).sample_aspect_ratio == Fraction(8, 9)
 
     def test_size_is_the_even_crop(self, full_run):
         # 5 % per side: floor(4.8) = 4 columns and floor(3.6) = 3 rows each side -> 88 x 66 (both even)
@@ -805,21 +810,20 @@ class TestMotionInputHandOver:
             megabytes = "0" if budget == "0" else "512"
             if budget == "5 frames":  # below a megabyte at this size
                 monkeypatch.setattr(stabilize_file, "frame_cache_bytes", lambda args: 5 * one)
-            summary = stabilize_file.stabilize_file(self.parsed(full_mp4.path, "-o", outputs[budget],
+            summary = stabilize_file.stabilize_file(self.parsed(full_mp4.path, "-o", outputs[budget], "--crf", "0",
                                                                 "--frame-cache-mb", megabytes))
             monkeypatch.undo()
             monkeypatch.setattr(decoding, "open_input", lambda path: opened.append(path) or real_open(path))
             assert summary["frames_reused"] == reused
             assert opened.count(full_mp4.path) == opens  # the passes' decoders
-        # the same frames rendered every way (x264 may differ by rounding between runs: compare decoded pixels)
+        # the same frames rendered every way (lossless: lossy x264 output differs a little from run to run)
         decoded = {}
         for budget, path in outputs.items():
             with av.open(path) as container:
                 decoded[budget] = np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)])
         assert decoded["0"].shape[0] == len(full_mp4.pts)
         for budget in ("512", "5 frames"):
-            assert decoded[budget].shape == decoded["0"].shape
-            assert np.abs(decoded[budget].astype(int) - decoded["0"]).mean() < 0.5
+            assert np.array_equal(decoded[budget], decoded["0"])
 
     def test_the_gil_switch_interval_is_restored(self, plain_mp4, tmp_path, helpers):
         import sys

@@ -319,6 +319,24 @@ class TestVideoWriter:
         assert normalise_rotation(helpers.ffmpeg_reported_rotation(path)) == rotation  # it prints -180
         assert (info.width, info.height) == (64, 48)  # pixels are not rotated
 
+    @pytest.mark.parametrize("ext", [".mp4", ".mov", ".mkv"])
+    def test_sample_aspect_ratio(self, helpers, tmp_path, ext):
+        path = str(tmp_path / f"sar{ext}")
+        self.write_clip(path, helpers.moving_square(4), sample_aspect_ratio=Fraction(8, 9))
+        assert probe_video(path).sample_aspect_ratio == Fraction(8, 9)
+
+    def test_square_pixels_unstated(self, helpers, tmp_path):
+        path = str(tmp_path / "square.mp4")
+        self.write_clip(path, helpers.moving_square(4))
+        assert probe_video(path).sample_aspect_ratio is None
+
+    @pytest.mark.parametrize("bad, error", [(0, ValueError), (-1, ValueError), ("8:9", TypeError)])
+    def test_bad_sample_aspect_ratio(self, tmp_path, bad, error):
+        path = tmp_path / "never.mp4"
+        with pytest.raises(error, match="sample_aspect_ratio"):
+            VideoWriter(str(path), 25, 64, 48, sample_aspect_ratio=bad)
+        assert not path.exists()
+
     def test_rotation_round_trip(self, tmp_path, rotated_mp4):
         info = probe_video(rotated_mp4.path)
         path = str(tmp_path / "copy.mov")
