@@ -1,6 +1,7 @@
 """Opening an input video and describing it (:func:`probe_video`)."""
 
 import os
+import stat
 from collections import Counter
 from dataclasses import dataclass
 from fractions import Fraction
@@ -164,14 +165,17 @@ def open_input(path: PathLike) -> "av.container.InputContainer":
 
     Raises:
         VideoNotFoundError: the path does not exist.
-        NotAVideoError: the path is a folder, or FFmpeg cannot open it as a media container, or it holds
-            no stream at all.
+        NotAVideoError: the path is a folder, a pipe or a device, or FFmpeg cannot open it as a media container,
+            or it holds no stream at all.
     """
     name = os.fspath(path)
     if not os.path.exists(name):
         raise VideoNotFoundError(f"{name}: no such file")
     if os.path.isdir(name):
         raise NotAVideoError(f"{name}: is a folder, not a video file")
+    if not stat.S_ISREG(os.stat(name).st_mode):
+        # FFmpeg would wait on a pipe with no writer for ever, and every pass opens the file again
+        raise NotAVideoError(f"{name}: not a regular file (a pipe, socket or device); the video is read more than once")
     try:
         container = av.open(name, mode="r")
     except PermissionError:

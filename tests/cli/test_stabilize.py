@@ -10,6 +10,8 @@ import math
 import os
 import re
 import struct
+import subprocess
+import sys
 from fractions import Fraction
 
 import av
@@ -338,6 +340,18 @@ class TestBadInput:
         (tmp_path / "clip.mp4").mkdir()
         result = helpers.run_stabilize(str(tmp_path / "clip.mp4"), str(tmp_path / "o.mp4"))
         helpers.assert_one_line_error(result, "is a folder")
+
+    @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")
+    def test_named_pipe(self, tmp_path, helpers):
+        # in a process of its own: FFmpeg, were it let open the pipe, would wait for a writer for ever
+        pipe = tmp_path / "clip.mp4"
+        os.mkfifo(pipe)
+        command = [sys.executable, "-m", "stn_stab", "stabilize", str(pipe), "-o", str(tmp_path / "o.mp4")]
+        result = subprocess.run(command, env=helpers.subprocess_env(), capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2, result.stderr
+        assert result.stderr.strip().splitlines() == [f"stn-stab: error: {pipe}: not a regular file (a pipe, socket "
+                                                      "or device); the video is read more than once"]
+        assert not (tmp_path / "o.mp4").exists()
 
     def test_text_file(self, tmp_path, helpers):
         text = tmp_path / "notes.mp4"

@@ -97,6 +97,11 @@ class TestProbeVideo:
         with pytest.raises(NotAVideoError, match="is a folder"):
             probe_video(str(tmp_path))
 
+    @pytest.mark.skipif(not os.path.exists("/dev/null"), reason="needs /dev/null")
+    def test_device(self):
+        with pytest.raises(NotAVideoError, match="/dev/null: not a regular file"):
+            probe_video("/dev/null")
+
     def test_audio_only(self, audio_only_m4a):
         with pytest.raises(NoVideoStreamError) as caught:
             probe_video(audio_only_m4a)
