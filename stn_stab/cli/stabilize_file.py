@@ -57,8 +57,8 @@ def _check_side_output(flag: str, path: Optional[str], args: argparse.Namespace)
 def _device(name: str) -> torch.device:
     try:
         device = torch.device(name)
-    except (RuntimeError, ValueError) as err:
-        raise StabilizeError(f"--device {name}: {one_line(err)}") from None
+    except (RuntimeError, ValueError):
+        raise StabilizeError(f"--device {name}: not a device; use cpu or cuda[:N]") from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise StabilizeError(f"--device {name}: CUDA is not available on this machine")
     if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():

@@ -477,7 +477,7 @@ class TestBadArguments:
         (["--method", "homography-ma", "--still-camera", "on"], "cannot lock the view"),
         (["--crf", "60"], "--crf must be in [0, 51]"),
         (["--level", "-3"], "--level must be a positive number"),
-        (["--device", "nonsense"], "--device nonsense"),
+        (["--device", "nonsense"], "--device nonsense: not a device; use cpu or cuda[:N]"),
         (["--device", "mps"], "use cpu or cuda"),
         (["--method", "translation-ewma", "--filter", "kalman"], "takes no --filter/--level"),
         (["--filter", "butterworth", "--level", "2000"], "below the Nyquist frequency"),
