@@ -205,8 +205,8 @@ def dead_leaves(height: int, width: int, generator: torch.Generator, n_shapes: O
     strength, so that surfaces are not flat.
 
     Shapes are rasterised on 8x8 tiles: each shape is only tested on the tiles its bounding box touches, and
-    the front-most shape of every pixel is found with one ``scatter_reduce``. A 240x320 image takes about
-    11 ms on one CPU core.
+    the front-most shape of every pixel is found with one ``scatter_reduce``. A 240x320 image took 11-30 ms on one
+    core of the 2-core VMs measured, a seventh of the time of testing each shape on the whole image.
 
     Args:
         height: image height ``H`` in pixels.

@@ -176,15 +176,34 @@ class TestDeadLeaves:
 
     @pytest.mark.slow
     def test_speed_240x320(self):
+        # against rasterising every shape on the whole image, timed here: a fixed budget in seconds failed on a
+        # VM three times slower than the one it was set on (28 ms against 20), though the tiling paid as before
         torch.set_num_threads(1)
-        dead_leaves(240, 320, gen(0))
-        cpu = []
-        for seed in range(10):
-            start = time.process_time()
-            dead_leaves(240, 320, gen(seed))
-            cpu.append(time.process_time() - start)
-        # the best of 10 runs: the machine may be shared, and contention only ever adds time
-        assert min(cpu) < 0.02
+
+        def whole_image_discs(n_shapes: int, height: int, width: int) -> torch.Tensor:
+            ys = torch.arange(height, dtype=torch.float32)[:, None]
+            xs = torch.arange(width, dtype=torch.float32)[None, :]
+            params = torch.rand(n_shapes, 4, generator=gen(0))
+            image = torch.zeros(3, height, width)
+            for cx, cy, radius, grey in params.tolist():
+                inside = (xs - cx * width) ** 2 + (ys - cy * height) ** 2 < (radius * 60.0) ** 2
+                image[:, inside] = grey
+            return image
+
+        def best_cpu_time(make, runs: int) -> float:
+            make(0)
+            cpu = []
+            for seed in range(runs):
+                start = time.process_time()
+                make(seed)
+                cpu.append(time.process_time() - start)
+            # the best run: the machine may be shared, and contention only ever adds time
+            return min(cpu)
+
+        tiled = best_cpu_time(lambda seed: dead_leaves(240, 320, gen(seed), n_shapes=600), 10)
+        whole = best_cpu_time(lambda seed: whole_image_discs(600, 240, 320), 3)
+        # measured 0.030 against 0.223 s (7.4x) on a 2-core AMD EPYC VM
+        assert tiled < whole / 3.0
 
 
 class TestCloudsAndGradient:
