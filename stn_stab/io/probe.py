@@ -169,11 +169,13 @@ def open_input(path: PathLike) -> "av.container.InputContainer":
             or it holds no stream at all.
     """
     name = os.fspath(path)
-    if not os.path.exists(name):
-        raise VideoNotFoundError(f"{name}: no such file")
-    if os.path.isdir(name):
+    try:
+        mode = os.stat(name).st_mode
+    except (OSError, ValueError):  # what os.path.exists reads as "does not exist"
+        raise VideoNotFoundError(f"{name}: no such file") from None
+    if stat.S_ISDIR(mode):
         raise NotAVideoError(f"{name}: is a folder, not a video file")
-    if not stat.S_ISREG(os.stat(name).st_mode):
+    if not stat.S_ISREG(mode):
         # FFmpeg would wait on a pipe with no writer for ever, and every pass opens the file again
         raise NotAVideoError(f"{name}: not a regular file (a pipe, socket or device); the video is read more than once")
     try:
