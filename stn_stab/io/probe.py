@@ -30,6 +30,9 @@ __all__ = [
 
 PathLike = Union[str, "os.PathLike[str]"]
 
+#: how PyAV decodes metadata tags that are not valid UTF-8 (``str.decode``'s ``errors``): every input is opened so
+METADATA_ERRORS = "replace"
+
 
 @dataclass(frozen=True)
 class AudioInfo:
@@ -155,7 +158,10 @@ def ffmpeg_reason(err: BaseException) -> str:
 
 
 def open_input(path: PathLike) -> "av.container.InputContainer":
-    """Open a media file for reading (never for writing).
+    """Open a media file for reading (never for writing), with lenient metadata decoding.
+
+    Tags that are not valid UTF-8 are decoded with replacement characters (:data:`METADATA_ERRORS`): the
+    metadata is only informative, and ffmpeg plays such files.
 
     Args:
         path: the file.
@@ -179,7 +185,9 @@ def open_input(path: PathLike) -> "av.container.InputContainer":
         # FFmpeg would wait on a pipe with no writer for ever, and every pass opens the file again
         raise NotAVideoError(f"{name}: not a regular file (a pipe, socket or device); the video is read more than once")
     try:
-        container = av.open(name, mode="r")
+        # lenient metadata: a tag that is not UTF-8 (a Latin-1 title, one flipped byte in the MP4 ftyp's
+        # compatible brands) gets U+FFFD where the bad bytes were instead of refusing a file FFmpeg plays
+        container = av.open(name, mode="r", metadata_errors=METADATA_ERRORS)
     except PermissionError:
         raise
     except (av.error.FFmpegError, UnicodeDecodeError, OSError) as err:

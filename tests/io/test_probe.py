@@ -162,3 +162,55 @@ class TestNormaliseRotation:
     )
     def test_values(self, degrees, expected):
         assert normalise_rotation(degrees) == expected
+
+
+def _mp4_with_title(path: str, title: str) -> str:
+    """A 5-frame MP4 whose container title tag is ``title`` (ASCII, to be patched afterwards)."""
+    import numpy as np
+
+    with av.open(path, "w") as out:
+        out.metadata["title"] = title
+        stream = out.add_stream("libx264", rate=25)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        for t in range(5):
+            image = np.full((48, 64, 3), 40 + 20 * t, np.uint8)
+            for packet in stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")):
+                out.mux(packet)
+        for packet in stream.encode(None):
+            out.mux(packet)
+    return path
+
+
+class TestLenientMetadata:
+    """Tags that are not UTF-8 do not make a playable file unreadable (ffmpeg plays these)."""
+
+    def test_latin1_title(self, tmp_path):
+        from stn_stab.io.decoding import FrameDecoder
+
+        path = _mp4_with_title(str(tmp_path / "latin1.mp4"), "Zzzzzzz")
+        data = open(path, "rb").read()
+        assert data.count(b"Zzzzzzz") == 1
+        patched = data.replace(b"Zzzzzzz", "Caf\xe9 zz".encode("latin-1"))  # same length, not UTF-8
+        open(path, "wb").write(patched)
+        with pytest.raises(UnicodeDecodeError):  # what PyAV does by default: the case this guards against
+            av.open(path).close()
+        info = probe_video(path)
+        assert info.num_frames == 5
+        assert sum(1 for _ in FrameDecoder(path, info=info)) == 5
+
+    def test_flipped_byte_in_compatible_brands(self, tmp_path, square_mp4):
+        data = bytearray(open(square_mp4.path, "rb").read())
+        assert data[4:8] == b"ftyp" and len(data) > 20
+        data[17] ^= 0x80  # inside the first compatible brand (offset 16..19): not ASCII any more
+        path = str(tmp_path / "ftyp.mp4")
+        open(path, "wb").write(bytes(data))
+        with pytest.raises(UnicodeDecodeError):
+            av.open(path).close()
+        info = probe_video(path)
+        assert info.num_frames == 30
+        assert count_decoded_frames_leniently(path) == 30
+
+
+def count_decoded_frames_leniently(path: str) -> int:
+    with av.open(path, metadata_errors="replace") as container:
+        return sum(1 for _ in container.decode(video=0))
