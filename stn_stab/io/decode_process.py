@@ -37,7 +37,7 @@ from av.video.reformatter import VideoReformatter
 
 from stn_stab.io.decoding import FrameDecoder
 
-_FRAME, _DONE, _WARNING, _ERROR = b"f", b"d", b"w", b"e"
+_FRAME, _DONE, _WARNING, _ERROR, _REPORT = b"f", b"d", b"w", b"e", b"r"
 _ACK = b"a"
 _HEADER = 16  # bytes: done flag, then the number of frames decoded (int64)
 _PTS = 8  # bytes of each slot's timestamp (int64), before its image
@@ -116,8 +116,9 @@ class DecodingProcess:
 
     An image is a view of the shared memory, valid until the next one is taken (copy it to keep it). An error
     of the decoding (e.g. :class:`~stn_stab.io.errors.CorruptVideoError`) is raised in the parent where the
-    frame it concerns would have come, and its warnings are issued there too. :meth:`close` (also at the end of
-    the iteration, and as a context manager) ends the child.
+    frame it concerns would have come, and its warnings are issued there too; the child's
+    :class:`~stn_stab.io.decoding.DecodeReport` becomes ``decoder.last_report`` at the end. :meth:`close` (also at
+    the end of the iteration, and as a context manager) ends the child.
 
     Args:
         decoder: the frames to give.
@@ -191,11 +192,13 @@ class DecodingProcess:
                 self._frames.memory[0] = 1
                 for warning in caught:
                     self._send(notices, _WARNING, (warning.category, str(warning.message)))
+                self._send(notices, _REPORT, self.decoder.last_report)
                 notices.write(_DONE)
                 code = 0
             except BrokenPipeError:  # the parent is gone or stopped reading
                 pass
             except BaseException as err:  # noqa: BLE001 - handed to the parent
+                self._send(notices, _REPORT, self.decoder.last_report)
                 self._send(notices, _ERROR, err)
         except BaseException:  # noqa: BLE001, S110 - nothing can be reported any more
             pass
@@ -236,6 +239,8 @@ class DecodingProcess:
                 elif kind == _WARNING:
                     category, message = self._receive()
                     warnings.warn(message, category, stacklevel=2)
+                elif kind == _REPORT:
+                    self.decoder.last_report = self._receive()  # what the child's decoding found
                 elif kind == _ERROR:
                     raise self._receive()
                 elif kind == _DONE:

@@ -9,9 +9,11 @@ import itertools
 import math
 import numbers
 import os
+import statistics
 import warnings
+from dataclasses import dataclass
 from fractions import Fraction
-from typing import TYPE_CHECKING, Iterable, Iterator, NamedTuple, Optional, Tuple, Union
+from typing import TYPE_CHECKING, Iterable, Iterator, List, NamedTuple, Optional, Tuple, Union
 
 import av
 import av.error
@@ -44,6 +46,73 @@ class DecoderConfig(NamedTuple):
     shrink: int
     decode_threads: int
     max_frames: Optional[int]
+    strict: bool = False
+
+
+#: damaged packets skipped before the first frame decodes, at most: then the file is called undecodable at once
+#: (fail fast) instead of after a whole pass of skipped packets
+MAX_DAMAGED_BEFORE_FIRST_FRAME = 32
+
+#: a frame count implied by the stream's duration is short when this many frame intervals or more are missing at
+#: the end (half a frame: the stated duration and the frames' timestamps are both rounded)
+MISSING_FRAMES_TOLERANCE = 0.5
+
+
+class VideoDamageWarning(RuntimeWarning):
+    """The video decoded, but not all of it: damaged packets were skipped, or it ended early."""
+
+
+@dataclass
+class DecodeReport:
+    """What one decoding of a video found (:attr:`FrameDecoder.last_report`): the frames it gave, the damaged
+    packets it skipped, and the frames the file says it holds.
+
+    Attributes:
+        path: the file.
+        frames: frames given.
+        skipped_packets: damaged video packets skipped (decode errors, packets the demuxer flags as corrupt,
+            demuxing errors it read past); their frames are missing from the output, the others keep their
+            timestamps.
+        expected_frames: frames the file says it holds: its header's count, or its video duration times the
+            frame interval of the decoded frames; ``None`` where it says neither (or the decoding was stopped
+            by ``max_frames``).
+        expected_from: ``"header"`` or ``"duration"`` (``None`` with ``expected_frames``).
+        complete: the decoding reached the end of the video (not stopped by ``max_frames`` or an error).
+    """
+
+    path: str
+    frames: int = 0
+    skipped_packets: int = 0
+    expected_frames: Optional[int] = None
+    expected_from: Optional[str] = None
+    complete: bool = False
+
+    @property
+    def missing_frames(self) -> int:
+        """Frames the file says it holds that were not given (0 where unknown)."""
+        if self.expected_frames is None:
+            return 0
+        return max(0, self.expected_frames - self.frames)
+
+    @property
+    def damaged(self) -> bool:
+        """Whether packets were skipped or frames are missing."""
+        return self.skipped_packets > 0 or self.missing_frames > 0
+
+    def messages(self) -> List[str]:
+        """One line per problem (none when the video decoded whole), each starting with the path."""
+        lines = []
+        if self.skipped_packets:
+            lines.append(f"{self.path}: {self.skipped_packets} damaged video packet(s) skipped; their frames are "
+                         "missing from the output (the other frames keep their timestamps)")
+        if self.missing_frames > self.skipped_packets:  # more lost than the skipped packets explain
+            if self.expected_from == "header":
+                lines.append(f"{self.path}: the video ended after {self.frames} of the {self.expected_frames} "
+                             "frames its header states (truncated file?)")
+            else:
+                lines.append(f"{self.path}: the video ended after {self.frames} of the ~{self.expected_frames} "
+                             "frames its duration states (truncated or damaged file?)")
+        return lines
 
 
 def check_int(name: str, value: object, minimum: int) -> int:
@@ -72,14 +141,27 @@ class FrameDecoder:
         max_frames: stop after this many frames (``None``: all).
         info: the file's :class:`VideoInfo`, when probed already (else probed here).
 
+        strict: damage is an error: a damaged packet raises :class:`CorruptVideoError` where it is met, and a
+            video that ends before the frames its header or duration states raises at its end. Off (the
+            default), damaged packets are skipped and counted, and both are :class:`VideoDamageWarning` s.
+
+    Attributes:
+        last_report: the :class:`DecodeReport` of the latest decoding (``None`` before the first); updated as
+            the decoding goes.
+
+    Damage: a packet that fails to decode, that the demuxer flags as corrupt, or that the demuxer fails to read
+    (it then reads on from the next packet) is skipped: its frame is dropped and the other frames keep their
+    timestamps. Where nothing has decoded after :data:`MAX_DAMAGED_BEFORE_FIRST_FRAME` damaged packets, the
+    file is undecodable: :class:`CorruptVideoError` at once.
+
     Raises:
         VideoNotFoundError, NotAVideoError, NoVideoStreamError: on construction (:func:`probe_video`).
         ValueError, TypeError: bad arguments, or ``yuv420p`` of an odd-sized video.
-        CorruptVideoError: during iteration, when FFmpeg fails to demux or decode.
+        CorruptVideoError: during iteration, when nothing decodes, or on any damage under ``strict``.
     """
 
     def __init__(self, path: PathLike, pixel_format: str = "rgb24", shrink: int = 1, decode_threads: int = 0,
-                 max_frames: Optional[int] = None, info: Optional[VideoInfo] = None) -> None:
+                 max_frames: Optional[int] = None, info: Optional[VideoInfo] = None, strict: bool = False) -> None:
         if pixel_format not in PIXEL_FORMATS:
             raise ValueError(f"pixel_format must be one of {', '.join(PIXEL_FORMATS)}, got {pixel_format!r}")
         shrink = check_int("shrink", shrink, 1)
@@ -88,7 +170,10 @@ class FrameDecoder:
         decode_threads = check_int("decode_threads", decode_threads, 0)
         if max_frames is not None:
             max_frames = check_int("max_frames", max_frames, 1)
-        self.config = DecoderConfig(os.fspath(path), pixel_format, shrink, decode_threads, max_frames)
+        if not isinstance(strict, bool):
+            raise TypeError(f"strict must be a bool, got {type(strict).__name__}")
+        self.config = DecoderConfig(os.fspath(path), pixel_format, shrink, decode_threads, max_frames, strict)
+        self.last_report: Optional[DecodeReport] = None
         self.info = info if info is not None else probe_video(self.config.path, min_frames=0)
         if pixel_format == "yuv420p" and (self.info.width % 2 or self.info.height % 2):
             raise ValueError(f"{self.config.path}: {self.info.width}x{self.info.height} has an odd size, which "
@@ -122,30 +207,66 @@ class FrameDecoder:
         limit = self.config.max_frames if self.config.max_frames is not None else math.inf
         index = 0
         previous: Optional[int] = None
-        frames = self._file_frames()
+        steps: List[int] = []  # pts differences of consecutive frames, for the frame interval
+        report = DecodeReport(self.config.path)
+        self.last_report = report
+        frames = self._file_frames(report)
         scaler = VideoReformatter()
+        stopped = False
         try:
             for frame in frames:
                 if cache is not None:
                     cache.add(frame)
                 # Frames are rescaled to the first frame's size should the resolution change mid-stream.
+                before = previous
                 image, previous = self.convert_one(frame, previous, index, scaler)
-                yield image, previous
+                if before is not None and previous > before:
+                    steps.append(previous - before)
                 index += 1
+                report.frames = index
+                yield image, previous
                 if index >= limit:
+                    stopped = True
                     break
         finally:
             frames.close()  # closes the file now, not when the generator is collected
+        report.complete = not stopped
+        if not stopped:
+            self._expect(report, steps, previous)
+        problems = report.messages()
+        if problems and self.config.strict:
+            raise CorruptVideoError(" ".join(problems) + " (strict)")
         if cache is not None:
             cache.finish()
-        if index < min(limit, self.info.num_frames) and self.info.frame_count_source == "container":
+        for text in problems:
             # A file cut at a packet boundary just ends early; MP4 edit lists can also cause this.
-            warnings.warn(
-                f"{self.config.path}: the video ended after {index} of the {self.info.num_frames} frames its "
-                "header states (truncated file?)",
-                RuntimeWarning,
-                stacklevel=2,
-            )
+            warnings.warn(text, VideoDamageWarning, stacklevel=2)
+
+    def _expect(self, report: DecodeReport, steps: List[int], last: Optional[int]) -> None:
+        """Fill in the frames the file says it holds: its header's count, or the frames that fit between the last
+        decoded one and the end of its video duration, at the decoded frames' median interval (the stated frame
+        rate of a variable-rate file can be far off; frames lost in the middle do not move a median)."""
+        info = self.info
+        if info.frame_count_source == "container":
+            report.expected_frames, report.expected_from = info.num_frames, "header"
+            return
+        if info.video_duration is None or last is None:
+            return
+        time_base = info.time_base
+        if steps:
+            interval = Fraction(statistics.median_low(steps)) * time_base
+        elif info.fps_fraction > 0:
+            interval = 1 / info.fps_fraction
+        else:
+            return
+        start = Fraction(info.start_pts) * time_base if info.start_pts is not None else Fraction(0)
+        stated_end = start + Fraction(info.video_duration).limit_denominator(10 ** 9)
+        decoded_end = Fraction(last) * time_base + interval
+        missing = float((stated_end - decoded_end) / interval)
+        expected = report.frames
+        if missing >= MISSING_FRAMES_TOLERANCE:  # the end is missing; so may be frames in the middle
+            expected = max(report.frames + round(missing), round(float((stated_end - start) / interval)))
+        report.expected_frames, report.expected_from = expected, "duration"
 
     def convert(self, frames: Iterable["av.VideoFrame"]) -> Iterator[Tuple[np.ndarray, int]]:
         """``(image, pts)`` of a video's frames decoded already, from its first frame on, as iterating would
@@ -187,7 +308,7 @@ class FrameDecoder:
     def _head_frames(self, count: int) -> Iterator["av.VideoFrame"]:
         if count == 0:
             return
-        frames = self._file_frames()
+        frames = self._file_frames(DecodeReport(self.config.path))
         try:
             for index, frame in enumerate(frames, start=1):
                 yield frame
@@ -197,7 +318,7 @@ class FrameDecoder:
             frames.close()  # closes the file now, not when the generator is collected
         raise CorruptVideoError(f"{self.config.path}: the video gave fewer frames than when it was first decoded")
 
-    def _file_frames(self) -> Iterator["av.VideoFrame"]:
+    def _file_frames(self, report: DecodeReport) -> Iterator["av.VideoFrame"]:
         """The file's decoded frames in presentation order (the container is open while this runs)."""
         container = open_input(self.config.path)
         try:
@@ -205,32 +326,53 @@ class FrameDecoder:
             stream.thread_type = "AUTO"
             if self.config.decode_threads:
                 stream.codec_context.thread_count = self.config.decode_threads
-            yield from self._decoded_frames(container, stream)
+            yield from self._decoded_frames(container, stream, report)
         finally:
             container.close()
 
-    def _decoded_frames(self, container: "av.container.InputContainer", stream) -> Iterator["av.VideoFrame"]:
-        """Decoded frames in presentation order; damaged data becomes :class:`CorruptVideoError`.
+    def _damaged(self, report: DecodeReport, count: int, reason: str, err: Optional[BaseException] = None) -> None:
+        """Count a skipped packet; raise where that is an error (strict, or nothing decodes)."""
+        report.skipped_packets += 1
+        where = f"after frame {count}" if count else "before the first frame"
+        if self.config.strict:
+            raise CorruptVideoError(f"{self.config.path}: corrupt video data {where} ({reason}) (strict)") from err
+        if count == 0 and report.skipped_packets >= MAX_DAMAGED_BEFORE_FIRST_FRAME:
+            raise CorruptVideoError(f"{self.config.path}: corrupt video data: no frame decodes "
+                                    f"({report.skipped_packets} damaged packets; {reason})") from err
 
-        A packet the demuxer flags as corrupt (a truncated file's last packet) is an error too: with frame
-        threading FFmpeg conceals the decode error of such a packet instead of reporting it.
+    def _decoded_frames(self, container: "av.container.InputContainer", stream,
+                        report: DecodeReport) -> Iterator["av.VideoFrame"]:
+        """Decoded frames in presentation order; damaged packets are skipped and counted in ``report``.
+
+        A packet the demuxer flags as corrupt (a truncated file's last packet) is skipped too: with frame
+        threading FFmpeg conceals the decode error of such a packet (a half-grey frame) instead of reporting it.
+        A demuxing error ends the iteration of PyAV's demuxer; a new one reads on from the next packet, until
+        the demuxer fails again without having read anything.
         """
         packets = container.demux(stream)
         count = 0
+        read_since_error = True
         while True:
             try:
                 packet = next(packets)
-                if packet.is_corrupt:
-                    raise CorruptVideoError(
-                        f"{self.config.path}: corrupt video data after frame {count} (damaged or truncated packet)"
-                    )
-                frames = packet.decode()
             except StopIteration:
                 return
             except av.error.FFmpegError as err:
-                raise CorruptVideoError(
-                    f"{self.config.path}: corrupt video data after frame {count} ({ffmpeg_reason(err)})"
-                ) from err
+                if not read_since_error:  # no progress: the rest of the file cannot be read
+                    return
+                self._damaged(report, count, ffmpeg_reason(err), err)
+                read_since_error = False
+                packets = container.demux(stream)
+                continue
+            read_since_error = True
+            if packet.is_corrupt:
+                self._damaged(report, count, "damaged or truncated packet")
+                continue
+            try:
+                frames = packet.decode()
+            except av.error.FFmpegError as err:
+                self._damaged(report, count, ffmpeg_reason(err), err)
+                continue
             for frame in frames:
                 count += 1
                 yield frame
@@ -263,3 +405,6 @@ class FrameDecoder:
             array = cv2.resize(array[:out_h * shrink, :out_w * shrink], (out_w, out_h),
                                interpolation=cv2.INTER_AREA)
         return array
+
+
+__all__ = ["PIXEL_FORMATS", "DecodeReport", "DecoderConfig", "FrameDecoder", "VideoDamageWarning", "check_int"]

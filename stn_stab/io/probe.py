@@ -1,5 +1,6 @@
 """Opening an input video and describing it (:func:`probe_video`)."""
 
+import math
 import os
 import stat
 from collections import Counter
@@ -104,6 +105,11 @@ class VideoInfo:
         color: colour tags of the first frame (``None`` when none decoded).
         sample_aspect_ratio: the shape of one pixel, width / height, where the stream states it (e.g.
             ``Fraction(8, 9)`` for 720x480 DV shown at 4:3); ``None`` where it states none (square pixels).
+        video_duration: length of the video stream alone in seconds: the stream's own duration, else
+            Matroska's per-track ``DURATION`` tag, else the container's duration where the video is its only
+            audio or video stream; ``None`` where none of these says it (the decoder then cannot tell a file
+            that ends early without a frame count in its header, see :class:`~stn_stab.io.decoding.DecodeReport`).
+        damaged_packets: video packets the probe skipped because they did not decode (before its first frame).
     """
 
     path: str
@@ -125,6 +131,8 @@ class VideoInfo:
     stream_index: int
     color: Optional[ColorTags] = None
     sample_aspect_ratio: Optional[Fraction] = None
+    video_duration: Optional[float] = None
+    damaged_packets: int = 0
 
     @property
     def has_audio(self) -> bool:
@@ -279,6 +287,39 @@ def _rotation(frame: Optional["av.VideoFrame"], stream: "av.video.stream.VideoSt
     return 0
 
 
+def _parse_clock(text: str) -> Optional[float]:
+    """Seconds of an ``HH:MM:SS.fraction`` clock (Matroska's ``DURATION`` tag); ``None`` when it is not one."""
+    parts = text.strip().split(":")
+    if len(parts) != 3:
+        return None
+    try:
+        hours, minutes, seconds = int(parts[0]), int(parts[1]), float(parts[2])
+    except ValueError:
+        return None
+    total = hours * 3600 + minutes * 60 + seconds
+    return total if math.isfinite(total) and total > 0 else None
+
+
+def _video_duration(container: "av.container.InputContainer", stream: "av.video.stream.VideoStream",
+                    time_base: Fraction) -> Optional[float]:
+    """Length of the video stream alone (see :attr:`VideoInfo.video_duration`)."""
+    if stream.duration is not None and stream.duration > 0:
+        return float(stream.duration * time_base)
+    for key, value in stream.metadata.items():  # Matroska / WebM: one DURATION tag per track
+        if key.upper() == "DURATION":
+            seconds = _parse_clock(value)
+            if seconds is not None:
+                return seconds
+    media = [s for s in container.streams if s.type in ("audio", "video") and not _is_cover_image(s)]
+    if len(media) == 1 and container.duration is not None and container.duration > 0:
+        return container.duration / av.time_base  # the container's length is the video's
+    return None
+
+
+#: damaged packets the probe skips while looking for the first frame before it calls the file undecodable
+MAX_PROBE_DAMAGED_PACKETS = 32
+
+
 def _check_frame_count(name: str, num_frames: int, min_frames: int) -> None:
     if num_frames < min_frames:
         raise TooFewFramesError(f"{name}: {num_frames} frame(s), at least {min_frames} needed")
@@ -325,20 +366,39 @@ def probe_video(path: PathLike, min_frames: int = 1) -> VideoInfo:
         count_packets = declared <= 0
         first_frame = None
         packets = 0
-        try:
-            for packet in container.demux(stream):
-                if packet.size > 0:  # the final packet PyAV yields is an empty flush marker
-                    packets += 1
+        damaged = 0
+        last_error: Optional[BaseException] = None
+        demuxed = container.demux(stream)
+        while True:
+            try:
+                packet = next(demuxed)
+            except StopIteration:
+                break
+            except av.error.FFmpegError as err:  # the demuxer cannot read on: the packets so far are the file
                 if first_frame is None:
+                    raise CorruptVideoError(f"{name}: corrupt video data while probing ({ffmpeg_reason(err)})") \
+                        from err
+                break
+            if packet.size > 0:  # the final packet PyAV yields is an empty flush marker
+                packets += 1
+            if first_frame is None:
+                try:
                     decoded = packet.decode()
-                    if decoded:
-                        first_frame = decoded[0]
-                if first_frame is not None and not count_packets:
-                    break
-        except av.error.FFmpegError as err:
-            reason = ffmpeg_reason(err)
-            raise CorruptVideoError(f"{name}: corrupt video data while probing ({reason})") from err
+                except av.error.FFmpegError as err:  # a damaged packet: skipped, as the decoder does
+                    damaged += 1
+                    last_error = err
+                    if damaged >= MAX_PROBE_DAMAGED_PACKETS:
+                        break
+                    continue
+                if decoded:
+                    first_frame = decoded[0]
+            if first_frame is not None and not count_packets:
+                break
 
+        if first_frame is None and damaged:  # fail fast: nothing decodes
+            reason = ffmpeg_reason(last_error) if last_error is not None else "damaged packets"
+            raise CorruptVideoError(f"{name}: corrupt video data while probing: no frame decodes "
+                                    f"({damaged} damaged packet(s); {reason})")
         num_frames = packets if count_packets else declared
         if first_frame is None:  # nothing decodable: there are no frames, whatever the header claims
             num_frames = 0
@@ -382,4 +442,6 @@ def probe_video(path: PathLike, min_frames: int = 1) -> VideoInfo:
             stream_index=stream.index,
             color=ColorTags.of(first_frame) if first_frame is not None else None,
             sample_aspect_ratio=_sample_aspect_ratio(stream),
+            video_duration=_video_duration(container, stream, Fraction(time_base)),
+            damaged_packets=damaged,
         )

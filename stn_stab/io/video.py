@@ -18,7 +18,7 @@ import torch
 
 from stn_stab.io.atomic import AtomicOutputFile
 from stn_stab.io.audio import AudioPassthrough
-from stn_stab.io.decoding import PIXEL_FORMATS, FrameDecoder, check_int
+from stn_stab.io.decoding import PIXEL_FORMATS, DecodeReport, FrameDecoder, check_int
 from stn_stab.io.paths import check_output_path, check_output_target
 from stn_stab.io.probe import (
     ColorTags,
@@ -62,9 +62,11 @@ class VideoReader:
     reader keeps one ``uint8`` batch buffer and never references a batch it has yielded. Each ``iter()``
     opens the file anew, so a reader can be iterated several times.
 
-    Damage: a decode error or a packet the demuxer flags as corrupt raises :class:`CorruptVideoError`
-    (after the batches before it were yielded); a file that just ends early (cut at a packet boundary)
-    gives a ``RuntimeWarning`` when its header stated more frames.
+    Damage (see :class:`~stn_stab.io.decoding.FrameDecoder`): a packet that fails to decode or that the demuxer
+    flags as corrupt is skipped (its frame dropped, the others keep their timestamps), and a file that ends
+    before the frames its header or duration states gives a :class:`~stn_stab.io.decoding.VideoDamageWarning`;
+    :attr:`last_report` counts both. With ``strict`` either is a :class:`CorruptVideoError` (after the
+    batches before it were yielded).
 
     Timestamps: ``pts`` are the decoded frames' ``pts``; when a container gives none (raw streams), the
     best-effort timestamp is used, else one frame interval after the previous frame.
@@ -87,6 +89,7 @@ class VideoReader:
             on the calling thread only: for a reader that runs in its own thread beside other work (the
             CLI's motion pass), where FFmpeg's extra threads would only compete for the same cores.
         info: the file's :class:`VideoInfo` when it was probed already (else it is probed here).
+        strict: damage is an error, not a warning (see above).
 
     Attributes:
         info: the :class:`VideoInfo` of the file (probed on construction, so bad files fail early).
@@ -94,8 +97,8 @@ class VideoReader:
 
     Raises:
         VideoNotFoundError, NotAVideoError, NoVideoStreamError: on construction, see :func:`probe_video`.
-        CorruptVideoError: during iteration, when FFmpeg fails to demux or decode; the batches before the
-            damage have been yielded already.
+        CorruptVideoError: during iteration, when nothing decodes, or on damage with ``strict``; the batches
+            before it have been yielded already.
 
     Example:
         >>> for batch in VideoReader("clip.mp4", batch_size=8):  # doctest: +SKIP
@@ -113,13 +116,14 @@ class VideoReader:
         shrink: int = 1,
         decode_threads: int = 0,
         info: Optional[VideoInfo] = None,
+        strict: bool = False,
     ) -> None:
         self.batch_size = check_int("batch_size", batch_size, 1)
         if not isinstance(dtype, torch.dtype) or not (dtype.is_floating_point or dtype == torch.uint8):
             raise TypeError(f"dtype must be a floating torch.dtype or torch.uint8, got {dtype}")
         if pixel_format == "yuv420p" and dtype != torch.uint8:
             raise ValueError("pixel_format 'yuv420p' gives packed uint8 planes: use dtype=torch.uint8")
-        self.decoder = FrameDecoder(path, pixel_format, shrink, decode_threads, max_frames, info)
+        self.decoder = FrameDecoder(path, pixel_format, shrink, decode_threads, max_frames, info, strict)
         self.channels = 3 if pixel_format == "rgb24" else 1
         self.device = torch.device(device)
         self.dtype = dtype
@@ -144,6 +148,11 @@ class VideoReader:
     def info(self) -> VideoInfo:
         """The file's :class:`VideoInfo`."""
         return self.decoder.info
+
+    @property
+    def last_report(self) -> Optional[DecodeReport]:
+        """The :class:`~stn_stab.io.decoding.DecodeReport` of the latest iteration (``None`` before the first)."""
+        return self.decoder.last_report
 
     @property
     def time_base(self) -> Fraction:

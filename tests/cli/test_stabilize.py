@@ -296,7 +296,6 @@ class TestBadInput:
         ("audio_only_m4a", "no video stream (found: 1 audio)"),
         ("zero_frame_mkv", "0 frame(s), at least 2 needed"),
         ("one_frame_mp4", "1 frame(s), at least 2 needed"),
-        ("truncated_mp4", "corrupt video data after frame"),
         ("truncated_plain_mp4", "not a video file FFmpeg can open"),
         ("cut_one_frame_mp4", "only 1 decodable frame(s); need at least 2"),
         ("small_mp4", "frames too small (30x24); need at least 32x32"),
@@ -322,9 +321,20 @@ class TestBadInput:
         assert decode_rgb(output).shape[0] == kept
         assert helpers.decoded_pts(output) == helpers.decoded_pts(cut_mp4)
 
-    def test_progress_bars_cleared_before_the_error(self, truncated_mp4, tmp_path, helpers):
+    def test_video_cut_inside_a_packet_is_kept_with_warnings(self, truncated_mp4, tmp_path, helpers):
+        # the damaged last packet is skipped (stn_stab.io.decoding): the frames before it are kept, and both the
+        # skipped packet and the frames missing at the end are reported
+        output = str(tmp_path / "o.mp4")
+        result = helpers.run_stabilize(truncated_mp4, output)
+        assert result.code == 0, result.err
+        assert [line.split(": ", 2)[1] for line in result.err_lines] == ["warning", "warning"]
+        assert "1 damaged video packet(s) skipped" in result.err_lines[0]
+        assert "the video ended after 9 of the 16 frames its header states" in result.err_lines[1]
+        assert decode_rgb(output).shape[0] == 9
+
+    def test_progress_bars_cleared_before_the_error(self, cut_one_frame_mp4, tmp_path, helpers):
         # without --quiet the motion bar was drawn; it is erased (no newline), so one line remains
-        result = helpers.run_stabilize(truncated_mp4, str(tmp_path / "o.mp4"), quiet=False)
+        result = helpers.run_stabilize(cut_one_frame_mp4, str(tmp_path / "o.mp4"), quiet=False)
         assert result.code == 2
         assert "1/2 motion" in result.err
         lines = result.err.split("\n")

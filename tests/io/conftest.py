@@ -156,6 +156,8 @@ def helpers() -> SimpleNamespace:
         noise_frames=noise_frames,
         ffmpeg_reported_rotation=ffmpeg_reported_rotation,
         vfr_pts=list(VFR_PTS),
+        encode_video=encode_video,
+        encode_audio_only=encode_audio_only,
     )
 
 

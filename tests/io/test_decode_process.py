@@ -104,7 +104,7 @@ class TestDecodingProcess:
             assert process.produced_all and process.tail() is None
 
     def test_corrupt_data_raises_in_the_parent(self, corrupt_mp4):
-        decoder = FrameDecoder(corrupt_mp4.path, "luma")
+        decoder = FrameDecoder(corrupt_mp4.path, "luma", strict=True)
         with pytest.raises(CorruptVideoError) as expected:
             list(decoder)
         seen = 0
@@ -112,6 +112,17 @@ class TestDecodingProcess:
             for _ in DecodingProcess(decoder, ahead=4):
                 seen += 1
         assert str(raised.value) == str(expected.value) and 0 < seen < 40
+
+    def test_skipped_packets_are_reported_in_the_parent(self, corrupt_mp4):
+        decoder = FrameDecoder(corrupt_mp4.path, "luma")
+        with pytest.warns(RuntimeWarning, match="1 damaged video packet"):
+            alone = len(list(decoder))
+        expected = decoder.last_report
+        decoder.last_report = None
+        with pytest.warns(RuntimeWarning, match="1 damaged video packet"):
+            got = copied(DecodingProcess(decoder, ahead=4))
+        assert len(got) == alone and decoder.last_report == expected
+        assert expected.skipped_packets == 1 and expected.expected_frames == 40 and expected.frames == alone
 
     def test_warnings_reach_the_parent(self, tmp_path, noise_faststart_mp4):
         with av.open(noise_faststart_mp4.path) as container:

@@ -2,12 +2,15 @@
 
 import subprocess
 import sys
+from fractions import Fraction
 
 import numpy as np
 import pytest
 import torch
 
-from stn_stab.io.decoding import DecoderConfig, FrameDecoder
+from stn_stab.io.decoding import MAX_DAMAGED_BEFORE_FIRST_FRAME, DecoderConfig, FrameDecoder, VideoDamageWarning
+from stn_stab.io.errors import CorruptVideoError
+from stn_stab.io.probe import probe_video
 from stn_stab.io.video import VideoReader
 
 
@@ -63,3 +66,156 @@ class TestFrameDecoder:
         code = ("import sys; import stn_stab.io.decoding, stn_stab.io.prefetch, stn_stab.io.probe; "
                 "sys.exit('torch' in sys.modules)")
         assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def _demuxed(path: str, kind: str):
+    import av
+
+    with av.open(path) as container:
+        stream = container.streams.video[0] if kind == "video" else container.streams.audio[0]
+        return [(p.pos, p.size, p.pts) for p in container.demux(stream) if p.size > 0]
+
+
+def _decoding(path: str, **kwargs):
+    """(pts list, warnings' texts, report) of a whole decoding, warnings recorded."""
+    import warnings
+
+    decoder = FrameDecoder(path, "gray", **kwargs)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        stamps = [stamp for _, stamp in decoder]
+    return stamps, [str(w.message) for w in caught if issubclass(w.category, VideoDamageWarning)], \
+        decoder.last_report
+
+
+class TestEndOfVideoCheck:
+    """A video that ends before its header's frame count or its stated duration is reported, in every container."""
+
+    @pytest.fixture(scope="class")
+    def mkv_with_audio(self, tmp_path_factory, helpers):
+        path = str(tmp_path_factory.mktemp("end") / "av.mkv")
+        audio = dict(codec="aac", rate=44100, layout="stereo", seconds=1.0)
+        return helpers.encode_video(path, helpers.moving_square(30), audio=audio)
+
+    def _broken_block(self, clip, tmp_path) -> str:
+        # flip the SimpleBlock ID (0xA3) of an audio block early in the cluster: the demuxer loses the rest of
+        # the cluster, video included, and just ends there (no error), as ffmpeg does
+        data = bytearray(open(clip.path, "rb").read())
+        pos = _demuxed(clip.path, "audio")[4][0]
+        assert data[pos - 3] == 0xA3
+        data[pos - 3] ^= 0xFF
+        path = str(tmp_path / "broken_block.mkv")
+        open(path, "wb").write(bytes(data))
+        return path
+
+    def test_matroska_truncation_is_a_warning(self, mkv_with_audio, tmp_path):
+        path = self._broken_block(mkv_with_audio, tmp_path)
+        stamps, texts, report = _decoding(path)
+        assert 0 < len(stamps) < 10
+        assert report.expected_from == "duration" and report.expected_frames == 30
+        assert report.frames == len(stamps) and report.missing_frames == 30 - len(stamps) and report.damaged
+        assert texts == [f"{path}: the video ended after {len(stamps)} of the ~30 frames its duration states "
+                         "(truncated or damaged file?)"]
+
+    def test_matroska_truncation_is_an_error_under_strict(self, mkv_with_audio, tmp_path):
+        path = self._broken_block(mkv_with_audio, tmp_path)
+        with pytest.raises(CorruptVideoError, match=r"ended after \d of the ~30 frames .* \(strict\)"):
+            _decoding(path, strict=True)
+
+    def test_whole_files_give_no_warning(self, mkv_with_audio, square_mkv, vfr_mp4, tmp_path, helpers):
+        encode_video = helpers.encode_video
+        clips = [mkv_with_audio.path, square_mkv.path, vfr_mp4.path]
+        # audio longer than the video: the container's duration is not the video's
+        longer = dict(codec="aac", rate=44100, layout="stereo", seconds=2.0)
+        for ext in ("ts", "flv", "nut", "mkv"):
+            clips.append(encode_video(str(tmp_path / f"long_audio.{ext}"), helpers.moving_square(30),
+                                      audio=longer).path)
+        clips.append(encode_video(str(tmp_path / "vfr.mkv"), helpers.moving_square(len(helpers.vfr_pts)),
+                                  pts=helpers.vfr_pts, time_base=Fraction(1, 12800)).path)
+        for path in clips:
+            stamps, texts, report = _decoding(path)
+            assert texts == [] and not report.damaged, path
+            assert report.complete and report.frames == len(stamps)
+
+    def test_cut_matroska_without_audio(self, square_mkv, tmp_path):
+        # the container's duration is the video's where the video is its only stream; the Cues and Tags at
+        # the end are lost too, so this checks the duration written in the header (Segment Info)
+        data = open(square_mkv.path, "rb").read()
+        video = _demuxed(square_mkv.path, "video")
+        path = str(tmp_path / "cut.mkv")
+        open(path, "wb").write(data[: video[12][0] + video[12][1]])
+        stamps, texts, report = _decoding(path)
+        assert len(stamps) < 30 and report.expected_frames == 30 and len(texts) == 1
+
+    def test_header_count(self, noise_faststart_mp4, tmp_path):
+        video = _demuxed(noise_faststart_mp4.path, "video")
+        path = str(tmp_path / "cut.mp4")
+        open(path, "wb").write(open(noise_faststart_mp4.path, "rb").read()[: video[20][0] + video[20][1]])
+        stamps, texts, report = _decoding(path)
+        assert len(stamps) == 21 and report.expected_from == "header" and report.expected_frames == 40
+        assert texts == [f"{path}: the video ended after 21 of the 40 frames its header states (truncated file?)"]
+
+    def test_max_frames_is_not_a_shortfall(self, square_mkv):
+        stamps, texts, report = _decoding(square_mkv.path, max_frames=5)
+        assert len(stamps) == 5 and texts == [] and not report.complete and report.expected_frames is None
+
+
+class TestDamagedPackets:
+    """A damaged packet is skipped (its frame dropped, the others' timestamps kept) and counted."""
+
+    def _garbled(self, clip, tmp_path, indices, name="garbled.mp4") -> str:
+        data = bytearray(open(clip.path, "rb").read())
+        rng = np.random.default_rng(0)
+        for index in indices:
+            pos, size, _ = _demuxed(clip.path, "video")[index]
+            data[pos:pos + size] = rng.integers(0, 256, size, dtype=np.uint8).tobytes()
+        path = str(tmp_path / name)
+        open(path, "wb").write(bytes(data))
+        return path
+
+    def test_one_damaged_packet_is_skipped(self, noise_faststart_mp4, tmp_path):
+        path = self._garbled(noise_faststart_mp4, tmp_path, [15])
+        whole = [stamp for _, stamp in FrameDecoder(noise_faststart_mp4.path, "gray")]
+        stamps, texts, report = _decoding(path)
+        assert report.skipped_packets == 1 and report.frames == len(stamps) == 39
+        assert set(stamps) < set(whole) and stamps == sorted(stamps)  # the others keep their timestamps
+        assert texts == [f"{path}: 1 damaged video packet(s) skipped; their frames are missing from the output "
+                         "(the other frames keep their timestamps)"]
+
+    def test_reader_reports_too(self, noise_faststart_mp4, tmp_path):
+        path = self._garbled(noise_faststart_mp4, tmp_path, [15])
+        reader = VideoReader(path, batch_size=8)
+        with pytest.warns(VideoDamageWarning, match="1 damaged video packet"):
+            assert sum(b.frames.shape[0] for b in reader) == 39
+        assert reader.last_report.skipped_packets == 1
+
+    def test_strict_raises_at_the_damage(self, noise_faststart_mp4, tmp_path):
+        path = self._garbled(noise_faststart_mp4, tmp_path, [15])
+        seen = 0
+        with pytest.raises(CorruptVideoError, match=r"garbled.mp4: corrupt video data after frame \d+ .*\(strict\)"):
+            for _ in FrameDecoder(path, "gray", strict=True):
+                seen += 1
+        assert 0 < seen < 20
+
+    def test_nothing_decodes_fails_fast(self, long_mp4, tmp_path):
+        info = probe_video(long_mp4.path)  # the damaged file's own probe would refuse it already
+        path = self._garbled(long_mp4, tmp_path, range(60), name="all.mp4")
+        decoder = FrameDecoder(path, "gray", info=info)
+        with pytest.raises(CorruptVideoError, match="no frame decodes"):
+            list(decoder)
+        assert decoder.last_report.skipped_packets == MAX_DAMAGED_BEFORE_FIRST_FRAME < 60
+        with pytest.raises(CorruptVideoError, match="no frame decodes"):
+            probe_video(path)
+
+    def test_probe_skips_damage_before_the_first_frame(self, tmp_path, helpers):
+        # the first key frame garbled: the probe (and the decoder) start at the next key frame (frame 10)
+        clip = helpers.encode_video(str(tmp_path / "gop10.mp4"), helpers.noise_frames(30, seed=5),
+                                    options={"g": "10"})
+        path = self._garbled(clip, tmp_path, [0, 1, 2])
+        info = probe_video(path)
+        stamps, texts, report = _decoding(path)
+        assert info.num_frames == 30 and info.damaged_packets >= 1
+        # from the next key frame on (a B-frame before it may decode too), all frames, as they were
+        whole = [stamp for _, stamp in FrameDecoder(clip.path, "gray")]
+        assert report.skipped_packets == 3 and 20 <= len(stamps) < 27 and stamps == whole[-len(stamps):]
+        assert len(texts) == 2  # the skipped packets, and the frames they cost

@@ -63,8 +63,8 @@ class TestFrameCache:
         decoded = []
         real = decoder._decoded_frames
 
-        def counting(container, stream):
-            for frame in real(container, stream):
+        def counting(*args):
+            for frame in real(*args):
                 decoded.append(frame.pts)
                 yield frame
 
@@ -107,7 +107,7 @@ class TestFrameCache:
     def test_failed_decoding_is_not_complete(self, corrupt_mp4):
         cache = FrameCache(10 ** 8)
         with pytest.raises(CorruptVideoError):
-            for _ in FrameDecoder(corrupt_mp4.path).decode(cache):
+            for _ in FrameDecoder(corrupt_mp4.path, strict=True).decode(cache):
                 pass
         assert not cache.complete
 

@@ -133,7 +133,7 @@ class TestVideoReader:
         np.testing.assert_array_equal(to_uint8_hwc(frames), odd_size_mkv.frames)
 
     def test_corrupt_raises_after_good_batches(self, corrupt_mp4):
-        reader = VideoReader(corrupt_mp4.path, batch_size=2)
+        reader = VideoReader(corrupt_mp4.path, batch_size=2, strict=True)
         seen = 0
         with pytest.raises(CorruptVideoError, match="truncated.mp4: corrupt video data after frame"):
             for batch in reader:
@@ -152,7 +152,7 @@ class TestVideoReader:
         open(path, "wb").write(bytes(data))
         seen = []
         with pytest.raises(CorruptVideoError, match="garbled.mp4: corrupt video data after frame"):
-            for batch in VideoReader(path, batch_size=4):
+            for batch in VideoReader(path, batch_size=4, strict=True):
                 seen.append(batch.frames.shape[0])
         assert 0 < sum(seen) < 40
 
@@ -173,8 +173,8 @@ class TestVideoReader:
         decoded = []
         original = reader.decoder._decoded_frames
 
-        def counting(container, stream):
-            for frame in original(container, stream):
+        def counting(*args):
+            for frame in original(*args):
                 decoded.append(frame.pts)
                 yield frame
 
@@ -187,8 +187,8 @@ class TestVideoReader:
         decoded = []
         original = reader.decoder._decoded_frames
 
-        def counting(container, stream):
-            for frame in original(container, stream):
+        def counting(*args):
+            for frame in original(*args):
                 decoded.append(frame.pts)
                 yield frame
 
