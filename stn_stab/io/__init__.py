@@ -20,6 +20,7 @@ _EXPORTS = {
     "NoVideoStreamError": "stn_stab.io.errors",
     "NotAVideoError": "stn_stab.io.errors",
     "OutputPathError": "stn_stab.io.errors",
+    "OutputWriteError": "stn_stab.io.errors",
     "SUPPORTED_OUTPUT_EXTENSIONS": "stn_stab.io.paths",
     "TooFewFramesError": "stn_stab.io.errors",
     "VideoDamageWarning": "stn_stab.io.decoding",

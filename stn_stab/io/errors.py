@@ -14,6 +14,7 @@ __all__ = [
     "TooFewFramesError",
     "CorruptVideoError",
     "OutputPathError",
+    "OutputWriteError",
 ]
 
 
@@ -48,3 +49,13 @@ class OutputPathError(VideoError, ValueError, OSError):
     folder, or when its extension is not a supported container. It is a ``ValueError`` (bad argument) and an
     ``OSError`` (file-system problem) at once, so either ``except`` catches it.
     """
+
+
+class OutputWriteError(VideoError, OSError):
+    """Writing an output failed after it had started: no space left on the device, a file-size limit, an I/O
+    error. The message names the output the caller asked for, never the hidden temporary file it was being written
+    to (which is deleted); ``errno`` is the original error's.
+    """
+
+    def __str__(self) -> str:  # the message alone, not OSError's "[Errno N] strerror: filename"
+        return str(self.args[0]) if self.args else ""

@@ -16,9 +16,10 @@ import av.error
 import numpy as np
 import torch
 
-from stn_stab.io.atomic import AtomicOutputFile
+from stn_stab.io.atomic import AtomicOutputFile, write_error
 from stn_stab.io.audio import AudioPassthrough
 from stn_stab.io.decoding import PIXEL_FORMATS, DecodeReport, FrameDecoder, check_int
+from stn_stab.io.errors import VideoError
 from stn_stab.io.paths import check_output_path, check_output_target
 from stn_stab.io.probe import (
     ColorTags,
@@ -239,9 +240,11 @@ def _chroma_even_size(width: int, height: int, pix_fmt: str) -> Tuple[int, int]:
 class VideoWriter:
     """Encode ``(N, 3, H, W)`` RGB frame tensors into a video file, atomically.
 
-    The file is written to a hidden temporary file next to ``path`` (``.name.tmp-XXXX.ext``) and renamed
-    onto ``path`` by :meth:`close` only when everything succeeded; on an exception (inside the ``with``
-    block, or while encoding) the temporary file is deleted and an existing ``path`` is left untouched.
+    The file is written to a hidden temporary file next to ``path`` (``.name.tmp-<pid>-<host>-<random>.ext``)
+    and renamed onto ``path`` by :meth:`close` only when everything succeeded; on an exception (inside the
+    ``with`` block, or while encoding) the temporary file is deleted and an existing ``path`` is left untouched.
+    One left by a killed run (SIGKILL) is removed by the next writer of ``path``
+    (:func:`~stn_stab.io.atomic.remove_stale_temporaries`).
 
     Timing: with ``pts`` given to :meth:`write`, the frames keep those timestamps, read in ``time_base``
     units (pass the input's ``info.time_base`` with the reader's pts), so a variable frame rate is
@@ -277,10 +280,15 @@ class VideoWriter:
         sample_aspect_ratio: the shape of a pixel to store (``info.sample_aspect_ratio``: a crop keeps the
             input's, so players show the output as wide as the input); ``None``: unstated (square).
 
+    Errors of writing (no space left on the device, a file-size limit, an I/O error), here or in :meth:`write`
+    and :meth:`close`, are :class:`~stn_stab.io.errors.OutputWriteError` s that name ``path``, never the
+    temporary file (which is deleted).
+
     Raises:
         TypeError, ValueError: bad arguments.
         OutputPathError: see :func:`~stn_stab.io.paths.check_output_target`; also when ``path`` is the
             ``audio_from`` file.
+        OutputWriteError: the temporary file cannot be opened for writing.
 
     Example:
         >>> with VideoWriter("out.mp4", fps=info.fps_fraction, width=64, height=48,
@@ -363,9 +371,19 @@ class VideoWriter:
             self._stream = stream
             if audio_from is not None:
                 self._audio = AudioPassthrough(audio_from, self._container)
-        except BaseException:
+        except BaseException as err:
             self._abort()
+            self._raise_named(err)
             raise
+
+    def _raise_named(self, err: BaseException) -> None:
+        """Raise an :class:`~stn_stab.io.errors.OutputWriteError` naming :attr:`path` for an error of writing the
+        temporary file (no space left, an I/O error: FFmpeg names the temporary file); return for other errors."""
+        if isinstance(err, VideoError) or not isinstance(err, Exception):
+            return
+        temp = getattr(getattr(self, "_file", None), "temp_path", None)
+        if isinstance(err, OSError) or (temp is not None and temp in str(err)):
+            raise write_error(self.path, err, "cannot write the video") from None
 
     @staticmethod
     def _set_rotation(stream, degrees: float) -> None:
@@ -493,8 +511,9 @@ class VideoWriter:
                 self.frames_written += 1
             if self._audio is not None:
                 self._audio.mux_until(float(self._last_pts * self.time_base))
-        except BaseException:
+        except BaseException as err:
             self._abort()
+            self._raise_named(err)
             raise
 
     def close(self) -> None:
@@ -502,6 +521,7 @@ class VideoWriter:
 
         Raises:
             ValueError: no frame was written (then no file is created).
+            OutputWriteError: writing failed (no space left...); the message names :attr:`path`.
         """
         if self._closed:
             return
@@ -514,8 +534,9 @@ class VideoWriter:
                 self._audio.finish()
             self._container.close()
             self._file.commit()
-        except BaseException:
+        except BaseException as err:
             self._abort()
+            self._raise_named(err)
             raise
         self._closed = True
 

@@ -6,6 +6,7 @@ from stn_stab.io.errors import (
     NotAVideoError,
     NoVideoStreamError,
     OutputPathError,
+    OutputWriteError,
     TooFewFramesError,
     VideoError,
     VideoNotFoundError,
@@ -22,6 +23,7 @@ class TestErrorTypes:
             (TooFewFramesError, (ValueError,)),
             (CorruptVideoError, (ValueError,)),
             (OutputPathError, (ValueError, OSError)),
+            (OutputWriteError, (OSError,)),
         ],
     )
     def test_hierarchy(self, error, builtins):
@@ -40,6 +42,7 @@ class TestErrorTypes:
             "TooFewFramesError",
             "CorruptVideoError",
             "OutputPathError",
+            "OutputWriteError",
         ]:
             assert getattr(stn_io, name) is getattr(__import__("stn_stab.io.errors", fromlist=[name]), name)
         for name in stn_io.__all__:

@@ -1,6 +1,9 @@
+import errno
 import gc
 import hashlib
 import os
+import subprocess
+import sys
 import weakref
 from fractions import Fraction
 
@@ -9,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from stn_stab.io.errors import CorruptVideoError, NotAVideoError, OutputPathError, VideoNotFoundError
+from stn_stab.io.errors import CorruptVideoError, NotAVideoError, OutputPathError, OutputWriteError, VideoNotFoundError
 from stn_stab.io.probe import normalise_rotation, probe_video
 from stn_stab.io.video import FrameBatch, VideoReader, VideoWriter
 
@@ -665,3 +668,56 @@ class TestShrinkingReader:
             VideoReader(square_mp4.path, shrink=2)  # rgb24
         with pytest.raises(ValueError, match="shrink"):
             VideoReader(square_mp4.path, pixel_format="luma", shrink=0)
+
+
+class _FailingContainer:
+    """An output container whose writes fail as a full disk makes FFmpeg's fail (the error names the file)."""
+
+    def __init__(self, real, path: str) -> None:
+        self._real, self._path = real, path
+
+    def mux(self, packet) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device", self._path)
+
+    def __getattr__(self, name):
+        return getattr(self._real, name)
+
+
+class TestWriteErrors:
+    """Errors of writing name the output path, never the temporary file, which is deleted."""
+
+    def test_no_space_left_names_the_output(self, tmp_path):
+        path = str(tmp_path / "out.mp4")
+        writer = VideoWriter(path, 25, 64, 48)
+        writer._container = _FailingContainer(writer._container, writer._file.temp_path)
+        with pytest.raises(OutputWriteError) as caught:
+            for _ in range(10):  # the encoder gives its first packet after a few frames
+                writer.write(torch.rand(4, 3, 48, 64))
+            writer.close()
+        assert str(caught.value) == f"{path}: cannot write the video (no space left on the device)"
+        assert caught.value.errno == errno.ENOSPC
+        assert os.listdir(tmp_path) == []
+
+    def test_file_size_limit(self, tmp_path):
+        # a real write error of FFmpeg: the process may not write files over 20 kB (RLIMIT_FSIZE)
+        resource = pytest.importorskip("resource")
+        path = str(tmp_path / "big.mp4")
+        script = (
+            "import resource, signal, torch\n"
+            "from stn_stab.io.video import VideoWriter\n"
+            "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))\n"
+            "try:\n"
+            f"    with VideoWriter({path!r}, 25, 64, 48, crf=0) as writer:\n"
+            "        for _ in range(20):\n"
+            "            writer.write(torch.randint(0, 256, (4, 3, 48, 64), dtype=torch.uint8))\n"
+            "except OSError as err:\n"
+            "    print(type(err).__name__, err)\n"
+        )
+        assert resource.RLIMIT_FSIZE is not None
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+        result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
+        assert result.returncode == 0, result.stderr
+        assert result.stdout.strip() == f"OutputWriteError {path}: cannot write the video (file too large (a " \
+                                        "file-size limit?))"
+        assert os.listdir(tmp_path) == []
