@@ -19,6 +19,7 @@ _EXPORTS = {
     "FrameDecoder": "stn_stab.io.decoding",
     "NoVideoStreamError": "stn_stab.io.errors",
     "NotAVideoError": "stn_stab.io.errors",
+    "OutputExistsError": "stn_stab.io.errors",
     "OutputPathError": "stn_stab.io.errors",
     "OutputWriteError": "stn_stab.io.errors",
     "SUPPORTED_OUTPUT_EXTENSIONS": "stn_stab.io.paths",

@@ -21,7 +21,8 @@ import socket
 import time
 from typing import Iterator, List, NoReturn, Union
 
-from stn_stab.io.errors import OutputPathError, OutputWriteError
+from stn_stab.io.errors import OutputExistsError, OutputPathError, OutputWriteError
+from stn_stab.io.paths import check_overwrite
 
 __all__ = ["AtomicOutputFile", "remove_stale_temporaries", "temporary_name", "write_json_atomically"]
 
@@ -139,11 +140,14 @@ class AtomicOutputFile:
 
     Args:
         target: final path of the file. Its folder must exist.
+        overwrite: whether an existing target may be replaced. False: refused here, and :meth:`commit` links the
+            file into place without replacing one that appeared meanwhile.
 
     Raises:
         OutputPathError: the temporary file cannot be created (a missing folder, no permission, a read-only or
             pseudo file system); the message names ``target``, not the temporary file.
         OutputWriteError: it cannot be created for want of space (and :meth:`commit`: the rename fails).
+        OutputExistsError: ``overwrite`` is False and the target exists (here or at :meth:`commit`).
 
     Example:
         >>> out = AtomicOutputFile("clip.mp4")  # doctest: +SKIP
@@ -151,8 +155,10 @@ class AtomicOutputFile:
         >>> out.commit()                        # doctest: +SKIP
     """
 
-    def __init__(self, target: PathLike) -> None:
+    def __init__(self, target: PathLike, overwrite: bool = True) -> None:
         self.target = os.fspath(target)
+        check_overwrite(self.target, overwrite)
+        self.overwrite = overwrite
         remove_stale_temporaries(self.target)
         owner = f"{os.getpid()}-{_host_tag()}"
         while True:
@@ -182,10 +188,28 @@ class AtomicOutputFile:
         if self._done:
             raise RuntimeError(f"{self.target}: the temporary file was already committed or discarded")
         try:
-            os.replace(self.temp_path, self.target)
+            if self.overwrite:
+                os.replace(self.temp_path, self.target)
+            else:
+                self._link_without_replacing()
+        except OutputExistsError:
+            raise
         except OSError as err:  # e.g. the target became a folder meanwhile: named, the temporary file not
             raise write_error(self.target, err, "cannot replace it") from None
         self._done = True
+
+    def _link_without_replacing(self) -> None:
+        # a hard link fails where the target exists, atomically; file systems without hard links get a check
+        # followed by the rename (a file created in between would be replaced)
+        try:
+            os.link(self.temp_path, self.target)
+        except FileExistsError:
+            raise OutputExistsError(f"{self.target}: appeared while it was being written; not replaced") from None
+        except OSError:
+            check_overwrite(self.target, False)
+            os.replace(self.temp_path, self.target)
+            return
+        os.remove(self.temp_path)
 
     @contextlib.contextmanager
     def errors_named(self) -> Iterator[None]:

@@ -14,6 +14,7 @@ __all__ = [
     "TooFewFramesError",
     "CorruptVideoError",
     "OutputPathError",
+    "OutputExistsError",
     "OutputWriteError",
 ]
 
@@ -59,3 +60,7 @@ class OutputWriteError(VideoError, OSError):
 
     def __str__(self) -> str:  # the message alone, not OSError's "[Errno N] strerror: filename"
         return str(self.args[0]) if self.args else ""
+
+
+class OutputExistsError(OutputPathError, FileExistsError):
+    """The output exists already and the caller did not allow replacing it (``overwrite=False``)."""

@@ -279,6 +279,8 @@ class VideoWriter:
             its YUV planes are written as they are (:meth:`write_yuv420`); ``None``: unspecified.
         sample_aspect_ratio: the shape of a pixel to store (``info.sample_aspect_ratio``: a crop keeps the
             input's, so players show the output as wide as the input); ``None``: unstated (square).
+        overwrite: whether an existing ``path`` may be replaced; False refuses it here and never replaces a
+            file that appears while writing (:class:`~stn_stab.io.atomic.AtomicOutputFile`).
 
     Errors of writing (no space left on the device, a file-size limit, an I/O error), here or in :meth:`write`
     and :meth:`close`, are :class:`~stn_stab.io.errors.OutputWriteError` s that name ``path``, never the
@@ -289,6 +291,7 @@ class VideoWriter:
         OutputPathError: see :func:`~stn_stab.io.paths.check_output_target`; also when ``path`` is the
             ``audio_from`` file.
         OutputWriteError: the temporary file cannot be opened for writing.
+        OutputExistsError: ``path`` exists and ``overwrite`` is False.
 
     Example:
         >>> with VideoWriter("out.mp4", fps=info.fps_fraction, width=64, height=48,
@@ -313,6 +316,7 @@ class VideoWriter:
         options: Optional[Dict[str, str]] = None,
         color: Optional[ColorTags] = None,
         sample_aspect_ratio: Optional[Fraction] = None,
+        overwrite: bool = True,
     ) -> None:
         self.path = os.fspath(path)
         self.fps = _to_fraction("fps", fps)
@@ -333,7 +337,7 @@ class VideoWriter:
         self.output_size = _chroma_even_size(self.width, self.height, pix_fmt)
         if min(self.output_size) < 1:
             raise ValueError(f"frames of {self.width}x{self.height} are too small for {pix_fmt}")
-        check_output_target(self.path)
+        check_output_target(self.path, overwrite)
         if audio_from is not None:
             check_output_path(audio_from, self.path)  # never replace the file we read audio from
 
@@ -349,7 +353,7 @@ class VideoWriter:
         self._with_pts: Optional[bool] = None
         self._last_pts: Optional[int] = None
         self._audio: Optional[AudioPassthrough] = None
-        self._file = AtomicOutputFile(self.path)
+        self._file = AtomicOutputFile(self.path, overwrite)
         try:
             self._container = av.open(self._file.temp_path, mode="w")
             stream = self._container.add_stream(codec, rate=self.fps, options=encoder_options)

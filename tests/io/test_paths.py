@@ -2,8 +2,15 @@ import os
 
 import pytest
 
-from stn_stab.io.errors import OutputPathError, VideoError
-from stn_stab.io.paths import SUPPORTED_OUTPUT_EXTENSIONS, check_output_path, check_output_target
+from stn_stab.io.atomic import AtomicOutputFile
+from stn_stab.io.errors import OutputExistsError, OutputPathError, VideoError
+from stn_stab.io.paths import (
+    SUPPORTED_OUTPUT_EXTENSIONS,
+    check_output_path,
+    check_output_target,
+    check_overwrite,
+    check_writable_file,
+)
 
 
 @pytest.fixture
@@ -112,3 +119,64 @@ class TestCheckOutputTarget:
     def test_unsupported(self, tmp_path):
         with pytest.raises(OutputPathError, match=r"out.gif: unsupported output extension \(.gif\)"):
             check_output_target(str(tmp_path / "out.gif"))
+
+
+class TestOverwritePolicy:
+    """An existing output is replaced only where overwrite is allowed (ffmpeg's -y; -n never replaces)."""
+
+    def test_existing_output_refused(self, tmp_path):
+        source, output = tmp_path / "in.mp4", tmp_path / "out.mp4"
+        source.write_bytes(b"in")
+        output.write_bytes(b"old")
+        with pytest.raises(OutputExistsError, match=r"out\.mp4: exists already") as caught:
+            check_output_path(str(source), str(output), overwrite=False)
+        assert isinstance(caught.value, OutputPathError) and isinstance(caught.value, FileExistsError)
+        check_output_path(str(source), str(output), overwrite=True)
+        check_output_path(str(source), str(output))  # the library's default replaces, as open(path, "w")
+        check_output_path(str(source), str(tmp_path / "new.mp4"), overwrite=False)
+
+    def test_dangling_symlink_counts_as_existing(self, tmp_path):
+        link = tmp_path / "out.mp4"
+        link.symlink_to(tmp_path / "nowhere.mp4")
+        with pytest.raises(OutputExistsError):
+            check_output_target(str(link), overwrite=False)
+
+    def test_side_file(self, tmp_path):
+        (tmp_path / "t.json").write_text("{}")
+        with pytest.raises(OutputExistsError):
+            check_writable_file(str(tmp_path / "t.json"), overwrite=False)
+
+    def test_not_a_bool(self, tmp_path):
+        with pytest.raises(TypeError, match="overwrite"):
+            check_overwrite(str(tmp_path / "x.mp4"), "no")
+
+    def test_writer_refuses_and_keeps_the_file(self, tmp_path):
+        import torch
+
+        from stn_stab.io.video import VideoWriter
+
+        output = tmp_path / "out.mp4"
+        output.write_bytes(b"old")
+        with pytest.raises(OutputExistsError):
+            VideoWriter(str(output), 25, 64, 48, overwrite=False)
+        assert output.read_bytes() == b"old" and os.listdir(tmp_path) == ["out.mp4"]
+        with VideoWriter(str(output), 25, 64, 48, overwrite=True) as writer:
+            writer.write(torch.zeros(2, 3, 48, 64))
+        assert output.read_bytes() != b"old"
+
+    def test_a_file_appearing_while_writing_is_not_replaced(self, tmp_path):
+        target = tmp_path / "out.mp4"
+        out = AtomicOutputFile(str(target), overwrite=False)
+        open(out.temp_path, "wb").write(b"new")
+        target.write_bytes(b"someone else's")  # created after the check, before the commit
+        with pytest.raises(OutputExistsError, match="appeared while it was being written"):
+            out.commit()
+        out.discard()
+        assert target.read_bytes() == b"someone else's" and os.listdir(tmp_path) == ["out.mp4"]
+
+    def test_commit_without_overwrite(self, tmp_path):
+        target = tmp_path / "out.mp4"
+        out = AtomicOutputFile(str(target), overwrite=False)
+        open(out.temp_path, "wb").write(b"new")
+        out.commit()
+        assert target.read_bytes() == b"new" and os.listdir(tmp_path) == ["out.mp4"]
