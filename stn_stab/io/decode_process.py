@@ -248,6 +248,9 @@ class DecodingProcess:
                     return
                 else:
                     raise RuntimeError(f"{self.decoder.config.path}: the decoding process ended unexpectedly")
+        except GeneratorExit:  # closed by the garbage collector, maybe while an interrupt unwinds: cannot raise
+            self.close(interruptible=False)
+            raise
         finally:
             self.close()
 
@@ -273,24 +276,35 @@ class DecodingProcess:
         (count,) = struct.unpack_from("q", self._frames.memory, 8)
         return SharedFrameTail(self._tail_decoder, self._tail, count)
 
-    def close(self) -> None:
-        """End the child (at once, if it is still decoding) and wait for it; the images given stay valid."""
+    def close(self, interruptible: bool = True) -> None:
+        """End the child (at once, if it is still decoding) and wait for it; the images given stay valid.
+
+        A signal's exception (a second Ctrl-C) while waiting does not leave the child unreaped: it is raised
+        once the child is gone, or dropped where ``interruptible`` is False (a generator being closed).
+        """
         if self.pid <= 0:
             return
+        pending: Optional[BaseException] = None
         try:
             os.kill(self.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
-        try:
-            os.waitpid(self.pid, 0)
-        except ChildProcessError:
-            pass
+        while True:
+            try:
+                os.waitpid(self.pid, 0)
+                break
+            except ChildProcessError:
+                break
+            except BaseException as err:  # noqa: BLE001 - a signal's exception: raised once the child is reaped
+                pending = pending if pending is not None else err
         self.pid = 0
         self._notices.close()
         try:
             self._acks.close()
         except BrokenPipeError:
             pass
+        if pending is not None and interruptible:
+            raise pending
 
     def __enter__(self) -> "DecodingProcess":
         return self

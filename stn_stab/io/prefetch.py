@@ -2,10 +2,14 @@
 
 import queue
 import threading
-from typing import Generic, Iterable, Iterator, TypeVar
+import time
+from typing import Generic, Iterable, Iterator, Optional, TypeVar
 
 T = TypeVar("T")
 _DONE = object()
+
+#: longest wait for the producer on close (it checks for the stop between items, and while waiting for room)
+CLOSE_TIMEOUT_S = 5.0
 
 
 class Prefetcher(Generic[T]):
@@ -69,13 +73,35 @@ class Prefetcher(Generic[T]):
                 if isinstance(item, BaseException):
                     raise item
                 yield item  # type: ignore[misc]
+        except GeneratorExit:
+            # closed, often by the garbage collector while an interrupt unwinds the caller: an exception raised
+            # here could only be printed as "Exception ignored in: <generator ...>", so a second Ctrl-C or
+            # SIGTERM that arrives while waiting for the producer is dropped (the first is already unwinding)
+            self.close(interruptible=False)
+            raise
         finally:
             self.close()
 
-    def close(self) -> None:
-        """Stop the producer and wait for it (at most 5 s); the items not taken are dropped."""
+    def close(self, interruptible: bool = True) -> None:
+        """Stop the producer and wait for it (at most :data:`CLOSE_TIMEOUT_S`); the items not taken are dropped.
+
+        An exception a signal handler raises while waiting (``KeyboardInterrupt``, or a stop signal's) does not
+        cut the wait short: the producer is still waited for, then the exception is re-raised, or dropped where
+        ``interruptible`` is False (a generator being closed cannot raise). Safe to call more than once.
+        """
         self._stop.set()
-        self._thread.join(timeout=5.0)
+        deadline = time.monotonic() + CLOSE_TIMEOUT_S
+        pending: Optional[BaseException] = None
+        while self._thread.is_alive():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            try:
+                self._thread.join(timeout=remaining)
+            except BaseException as err:  # noqa: BLE001 - a signal's exception: re-raised after the wait
+                pending = pending if pending is not None else err
+        if pending is not None and interruptible:
+            raise pending
 
 
 def prefetch(items: Iterable[T], depth: int = 2) -> Iterator[T]:

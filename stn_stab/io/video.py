@@ -545,19 +545,24 @@ class VideoWriter:
         self._closed = True
 
     def _abort(self) -> None:
-        """Drop everything written so far: close the files and delete the temporary file."""
+        """Drop everything written so far: close the files and delete the temporary file.
+
+        The temporary file is deleted even when a second interrupt arrives meanwhile (that one is raised after).
+        """
         self._closed = True
-        if self._audio is not None:
-            try:
-                self._audio.close()
-            except Exception:
-                pass
-        container = getattr(self, "_container", None)
-        if container is not None:
-            try:
-                container.close()
-            except Exception:  # a half-written container may fail to write its trailer; it is deleted anyway
-                pass
-        file = getattr(self, "_file", None)
-        if file is not None:
-            file.discard()
+        try:
+            if self._audio is not None:
+                try:
+                    self._audio.close()
+                except Exception:
+                    pass
+            container = getattr(self, "_container", None)
+            if container is not None:
+                try:
+                    container.close()
+                except Exception:  # a half-written container may fail to write its trailer; it is deleted anyway
+                    pass
+        finally:
+            file = getattr(self, "_file", None)
+            if file is not None:
+                file.discard()

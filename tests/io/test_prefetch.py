@@ -1,4 +1,9 @@
+import os
+import signal
+import subprocess
+import sys
 import threading
+import time
 
 import pytest
 
@@ -83,3 +88,86 @@ class TestPrefetcher:
     def test_bad_depth(self):
         with pytest.raises(ValueError, match="depth"):
             Prefetcher([1], depth=0)
+
+
+_INTERRUPTED_CONSUMER = """
+import signal, sys, time
+from stn_stab.io.prefetch import prefetch
+
+class Stop(BaseException):  # what the CLI raises for SIGTERM (stn_stab.cli._command.Terminated)
+    pass
+
+def stop(signum, frame):
+    raise Stop()
+
+signal.signal(signal.SIGTERM, stop)
+
+def slow():
+    while True:
+        time.sleep(0.5)  # a batch being decoded: closing waits for it
+        yield 0
+
+def run():
+    frames = prefetch(slow(), depth=2)
+    print("ready", flush=True)
+    for _ in frames:
+        time.sleep(10)  # the consumer's work: the first signal lands here, outside the generator
+
+try:
+    run()
+except (KeyboardInterrupt, Stop):
+    print("interrupted", flush=True)
+time.sleep(0.3)  # the generator has been closed by now; a second signal went nowhere
+print("done", flush=True)
+"""
+
+
+def _signal_twice(signum: int, gap_s: float) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    child = subprocess.Popen([sys.executable, "-c", _INTERRUPTED_CONSUMER], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert child.stdout.readline().strip() == "ready"
+        time.sleep(0.8)  # the producer is inside its next item, the consumer in its work
+        child.send_signal(signum)
+        time.sleep(gap_s)  # the second signal comes while the prefetcher waits for its producer
+        child.send_signal(signum)
+        out, err = child.communicate(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    return subprocess.CompletedProcess(child.args, child.returncode, "ready\n" + out, err)
+
+
+class TestSecondSignal:
+    """A second SIGINT / SIGTERM shortly after the first does not escape from a prefetcher being closed."""
+
+    @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+    def test_twenty_ms_apart(self, signum):
+        result = _signal_twice(signum, 0.02)
+        assert result.stderr == "" and result.stdout == "ready\ninterrupted\ndone\n" and result.returncode == 0
+
+    @pytest.mark.slow
+    @pytest.mark.parametrize("gap_s", [0.0, 0.005, 0.05, 0.1, 0.3])
+    @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+    def test_other_gaps(self, signum, gap_s):
+        result = _signal_twice(signum, gap_s)
+        assert result.stderr == "" and result.stdout == "ready\ninterrupted\ndone\n" and result.returncode == 0
+
+    def test_explicit_close_reraises_after_waiting(self, monkeypatch):
+        # outside a generator's close, the interrupt is not lost: raised once the producer has stopped
+        prefetcher = Prefetcher(iter(range(3)), depth=1)
+        real_join = prefetcher._thread.join
+        calls = []
+
+        def interrupted_join(timeout=None):
+            calls.append(timeout)
+            if len(calls) == 1:
+                raise KeyboardInterrupt
+            real_join(timeout)
+
+        monkeypatch.setattr(prefetcher._thread, "join", interrupted_join)
+        with pytest.raises(KeyboardInterrupt):
+            prefetcher.close()
+        assert len(calls) >= 2 and not prefetcher._thread.is_alive()
