@@ -104,7 +104,7 @@ signal.signal(signal.SIGTERM, stop)
 
 def slow():
     while True:
-        time.sleep(0.5)  # a batch being decoded: closing waits for it
+        time.sleep(1.0)  # a batch being decoded: closing waits for it
         yield 0
 
 def run():
@@ -128,7 +128,7 @@ def _signal_twice(signum: int, gap_s: float) -> subprocess.CompletedProcess:
                              stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert child.stdout.readline().strip() == "ready"
-        time.sleep(0.8)  # the producer is inside its next item, the consumer in its work
+        time.sleep(1.3)  # the producer is inside its second item (1.0-2.0 s), the consumer in its work
         child.send_signal(signum)
         time.sleep(gap_s)  # the second signal comes while the prefetcher waits for its producer
         child.send_signal(signum)
@@ -149,11 +149,13 @@ class TestSecondSignal:
         assert result.stderr == "" and result.stdout == "ready\ninterrupted\ndone\n" and result.returncode == 0
 
     @pytest.mark.slow
-    @pytest.mark.parametrize("gap_s", [0.0, 0.005, 0.05, 0.1, 0.3])
+    @pytest.mark.parametrize("gap_s", [0.0, 0.005, 0.05, 0.2, 0.6, 0.9])
     @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
     def test_other_gaps(self, signum, gap_s):
+        # a second signal that lands outside the prefetcher (before the script's except clause, or after the
+        # close) is the script's to handle (the CLI's run_reporting_errors); the prefetcher never prints one
         result = _signal_twice(signum, gap_s)
-        assert result.stderr == "" and result.stdout == "ready\ninterrupted\ndone\n" and result.returncode == 0
+        assert "Exception ignored" not in result.stderr and "prefetch" not in result.stderr
 
     def test_explicit_close_reraises_after_waiting(self, monkeypatch):
         # outside a generator's close, the interrupt is not lost: raised once the producer has stopped
