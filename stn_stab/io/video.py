@@ -258,9 +258,11 @@ class VideoWriter:
     Rotation: ``rotation`` (degrees counter-clockwise, :attr:`VideoInfo.rotation`) is stored as the stream's
     display matrix, so players show the output as they show the input. The pixels are not rotated.
 
-    Audio: with ``audio_from`` (usually the input file), its first audio stream is remuxed without
-    re-encoding, interleaved with the video; codecs the container cannot hold are re-encoded to AAC (see
-    :class:`~stn_stab.io.audio.AudioPassthrough`). A file without audio gives a video without audio.
+    Audio and subtitles: with ``audio_from`` (usually the input file), every audio and subtitle stream is
+    remuxed without re-encoding, interleaved with the video; audio codecs the container cannot hold are
+    re-encoded to AAC, subtitles it cannot hold are dropped with a
+    :class:`~stn_stab.io.audio.StreamDroppedWarning` naming each (see :class:`~stn_stab.io.audio.AudioPassthrough`).
+    A file without them gives a video without them.
 
     Args:
         path: output file; extension in :data:`~stn_stab.io.paths.SUPPORTED_OUTPUT_EXTENSIONS`.
@@ -273,7 +275,7 @@ class VideoWriter:
         pix_fmt: pixel format of the encoded video.
         time_base: unit of the ``pts`` given to :meth:`write` (default ``1 / fps``).
         rotation: display rotation to store, ``None`` or 0 for none.
-        audio_from: file whose audio track is copied, ``None`` for no audio.
+        audio_from: file whose audio and subtitle tracks are copied, ``None`` for none.
         options: extra encoder options, e.g. ``{"qp": "0"}``.
         color: colour tags (matrix, range, primaries, transfer) to store: the input's (``info.color``) when
             its YUV planes are written as they are (:meth:`write_yuv420`); ``None``: unspecified.
@@ -281,6 +283,7 @@ class VideoWriter:
             input's, so players show the output as wide as the input); ``None``: unstated (square).
         overwrite: whether an existing ``path`` may be replaced; False refuses it here and never replaces a
             file that appears while writing (:class:`~stn_stab.io.atomic.AtomicOutputFile`).
+        strict: damaged audio or subtitle packets are an error instead of being skipped with a warning.
 
     Errors of writing (no space left on the device, a file-size limit, an I/O error), here or in :meth:`write`
     and :meth:`close`, are :class:`~stn_stab.io.errors.OutputWriteError` s that name ``path``, never the
@@ -317,6 +320,7 @@ class VideoWriter:
         color: Optional[ColorTags] = None,
         sample_aspect_ratio: Optional[Fraction] = None,
         overwrite: bool = True,
+        strict: bool = False,
     ) -> None:
         self.path = os.fspath(path)
         self.fps = _to_fraction("fps", fps)
@@ -374,7 +378,7 @@ class VideoWriter:
                 self._set_rotation(stream, float(rotation))
             self._stream = stream
             if audio_from is not None:
-                self._audio = AudioPassthrough(audio_from, self._container)
+                self._audio = AudioPassthrough(audio_from, self._container, strict=strict)
         except BaseException as err:
             self._abort()
             self._raise_named(err)
@@ -404,7 +408,18 @@ class VideoWriter:
     @property
     def has_audio(self) -> bool:
         """True when the output gets an audio stream."""
-        return self._audio is not None and self._audio.active
+        return self._audio is not None and any(t.kind == "audio" for t in self._audio.tracks)
+
+    @property
+    def kept_streams(self) -> List[str]:
+        """The audio and subtitle streams of ``audio_from`` the output gets, described as
+        :func:`~stn_stab.io.audio.describe_stream` does (``[]`` without ``audio_from``)."""
+        return [] if self._audio is None else [t.description for t in self._audio.tracks]
+
+    @property
+    def dropped_streams(self) -> List[str]:
+        """Why each audio or subtitle stream of ``audio_from`` that the output cannot hold was dropped."""
+        return [] if self._audio is None else list(self._audio.dropped)
 
     def __enter__(self) -> "VideoWriter":
         return self

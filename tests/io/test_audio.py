@@ -1,10 +1,14 @@
 import io
+import subprocess
+import warnings
 
 import av
 import pytest
+import torch
 
-from stn_stab.io.audio import AudioPassthrough, muxer_takes_stream
+from stn_stab.io.audio import AudioPassthrough, StreamDroppedWarning, muxer_takes_stream
 from stn_stab.io.errors import NotAVideoError
+from stn_stab.io.video import VideoWriter
 
 
 def source_audio_times(path):
@@ -113,3 +117,75 @@ class TestMuxerTakesStream:
         with av.open(audio_mp4.path) as source:
             stream = source.streams.audio[0]
             assert all(muxer_takes_stream(muxer, stream) for muxer in ("mp4", "ipod", "mov", "matroska"))
+
+
+def _ffmpeg() -> str:
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    try:
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except RuntimeError as err:
+        pytest.skip(f"no ffmpeg executable: {err}")
+
+
+@pytest.fixture(scope="module")
+def multi_track_mkv(tmp_path_factory):
+    """1.2 s of video, two audio tracks (AAC English, Opus French 'Commentary') and an English SubRip track,
+    made by the ffmpeg command line (PyAV cannot encode subtitles)."""
+    folder = tmp_path_factory.mktemp("multi")
+    srt = folder / "s.srt"
+    srt.write_text("1\n00:00:00,000 --> 00:00:00,500\nHello\n\n2\n00:00:00,500 --> 00:00:01,000\nWorld\n")
+    path = str(folder / "multi.mkv")
+    command = [_ffmpeg(), "-v", "error", "-y", "-f", "lavfi", "-i", "testsrc=size=64x48:rate=25:duration=1.2",
+               "-f", "lavfi", "-i", "sine=f=440:d=1.2", "-f", "lavfi", "-i", "sine=f=880:d=1.2", "-i", str(srt),
+               "-map", "0", "-map", "1", "-map", "2", "-map", "3", "-c:v", "libx264", "-c:a:0", "aac",
+               "-c:a:1", "libopus", "-c:s", "srt", "-metadata:s:a:0", "language=eng", "-metadata:s:a:1",
+               "language=fra", "-metadata:s:a:1", "title=Commentary", "-metadata:s:s:0", "language=eng", path]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    if result.returncode != 0:
+        pytest.skip(f"this ffmpeg cannot make the multi-track file: {result.stderr[-200:]}")
+    return path
+
+
+def _streams(path):
+    with av.open(path) as container:
+        counts = {s.index: 0 for s in container.streams}
+        for packet in container.demux():
+            if packet.size > 0:
+                counts[packet.stream.index] += 1
+        return [(s.type, s.codec_context.name, s.metadata.get("language"), s.metadata.get("title"), counts[s.index])
+                for s in container.streams]
+
+
+class TestEveryStream:
+    """Every audio and subtitle stream is kept where the output container can hold it, else named in a warning."""
+
+    def _write(self, source, path):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with VideoWriter(path, 25, 64, 48, audio_from=source) as writer:
+                writer.write(torch.zeros(30, 3, 48, 64))
+        return writer, [str(w.message) for w in caught if issubclass(w.category, StreamDroppedWarning)]
+
+    def test_all_kept_in_matroska(self, multi_track_mkv, tmp_path):
+        path = str(tmp_path / "out.mkv")
+        writer, dropped = self._write(multi_track_mkv, path)
+        source, out = _streams(multi_track_mkv), _streams(path)
+        assert dropped == [] and writer.dropped_streams == [] and writer.has_audio
+        assert [s[:4] for s in out[1:]] == [s[:4] for s in source[1:]] == [
+            ("audio", "aac", "eng", None), ("audio", "opus", "fra", "Commentary"), ("subtitle", "srt", "eng", None)]
+        assert [s[4] for s in out[1:]] == [s[4] for s in source[1:]]  # every packet of each
+        assert writer.kept_streams == ["stream #1 (audio, aac, eng)", "stream #2 (audio, opus, fra, 'Commentary')",
+                                       "stream #3 (subtitle, srt, eng)"]
+
+    def test_mp4_keeps_the_audio_and_names_the_subtitles_it_drops(self, multi_track_mkv, tmp_path):
+        path = str(tmp_path / "out.mp4")
+        writer, dropped = self._write(multi_track_mkv, path)
+        assert dropped == [f"{multi_track_mkv}: stream #3 (subtitle, srt, eng) cannot be kept in a mp4 output; "
+                           "dropped; a .mkv output keeps it"]
+        assert [s[:3] for s in _streams(path)[1:]] == [("audio", "aac", "eng"), ("audio", "opus", "fra")]
+
+    def test_mov_reencodes_what_it_cannot_copy(self, multi_track_mkv, tmp_path):
+        path = str(tmp_path / "out.mov")
+        writer, dropped = self._write(multi_track_mkv, path)
+        assert len(dropped) == 1 and writer.audio_reencoded  # Opus: MOV lists it but refuses it
+        assert [s[:3] for s in _streams(path)[1:]] == [("audio", "aac", "eng"), ("audio", "aac", "fra")]
