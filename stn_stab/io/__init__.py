@@ -15,6 +15,7 @@ _EXPORTS = {
     "AudioPassthrough": "stn_stab.io.audio",
     "CorruptVideoError": "stn_stab.io.errors",
     "DecodeReport": "stn_stab.io.decoding",
+    "FormatLossWarning": "stn_stab.io.formats",
     "FrameBatch": "stn_stab.io.video",
     "FrameDecoder": "stn_stab.io.decoding",
     "NoVideoStreamError": "stn_stab.io.errors",
@@ -31,6 +32,7 @@ _EXPORTS = {
     "VideoReader": "stn_stab.io.video",
     "VideoWriter": "stn_stab.io.video",
     "check_output_path": "stn_stab.io.paths",
+    "output_pixel_format": "stn_stab.io.formats",
     "check_output_target": "stn_stab.io.paths",
     "probe_video": "stn_stab.io.probe",
 }
