@@ -7,14 +7,18 @@ keeping one copies nothing). The cache keeps the *last* frames that fit the budg
 ones arrive. The render pass then decodes only the frames before those again and converts the kept ones
 (:meth:`~stn_stab.io.decoding.FrameDecoder.replay`), with no seeking: it stops decoding where the kept frames
 begin. A video that fits is decoded once; a longer one saves the decoding of its last ``max_bytes`` of frames.
-The memory held is the budget (or the whole video, if smaller) whatever the video's length.
+The memory held is the budget (or the whole video, if smaller) whatever the video's length; a budget sized
+from the input (:func:`frame_cache_budget`: a few seconds of its frames) is full for every clip longer than
+that, so the peak memory does not grow with the length.
 """
 
 import collections
+import math
 import threading
-from typing import TYPE_CHECKING, Deque, Iterator, Tuple
+from typing import TYPE_CHECKING, Deque, Iterator, Optional, Tuple
 
 import av
+import av.error
 
 from stn_stab.io.decoding import check_int
 
@@ -22,6 +26,57 @@ if TYPE_CHECKING:
     import numpy as np
 
     from stn_stab.io.decoding import FrameDecoder
+    from stn_stab.io.probe import VideoInfo
+
+
+#: seconds of video the render pass's frame cache holds at most by default: short enough that a clip of ten
+#: seconds fills it, so that the peak memory is the same for every length from there on
+DEFAULT_CACHE_SECONDS = 5.0
+
+
+def decoded_frame_bytes(info: "VideoInfo") -> int:
+    """Bytes one decoded frame of ``info``'s video holds (its planes at the stored format; 2 bytes a sample
+    above 8 bits), before row padding."""
+    try:
+        fmt = av.VideoFormat(info.pix_fmt, info.width, info.height)
+        sample = 2 if info.bit_depth > 8 else 1
+        # each component's samples, wherever they lie (planar, semi-planar NV12, packed RGB)
+        return max(1, sample * sum(int(c.width) * int(c.height) for c in fmt.components))
+    except (ValueError, av.error.FFmpegError):
+        return info.width * info.height * 3
+
+
+def frame_cache_budget(info: "VideoInfo", max_bytes: int, seconds: float = DEFAULT_CACHE_SECONDS,
+                       frame_size: Optional[int] = None) -> int:
+    """A frame cache's budget sized from the input: ``seconds`` of its frames, at most ``max_bytes``.
+
+    A fixed budget makes the peak memory grow with the video's length until the cache is full (a 5 s clip
+    filled less of 320 MB than a 60 s one); a budget of a few seconds of frames is full for every clip longer
+    than that, so the peak is flat from there on, and smaller for small frames.
+
+    Args:
+        info: the input's :func:`~stn_stab.io.probe.probe_video`.
+        max_bytes: the most the cache may hold (the user's limit).
+        seconds: video time to hold, at ``info.fps`` (30 fps where it states none).
+        frame_size: bytes of one kept frame, where the cache keeps another format than the decoded one (the
+            decoding process keeps packed I420: ``width * height * 3 // 2``); default
+            :func:`decoded_frame_bytes`.
+
+    Returns:
+        The budget in bytes, ``0 <= budget <= max_bytes``.
+
+    Raises:
+        ValueError: ``max_bytes`` or ``seconds`` is negative.
+    """
+    check_int("max_bytes", max_bytes, 0)
+    if not seconds >= 0:
+        raise ValueError(f"seconds must be >= 0, got {seconds}")
+    fps = info.fps if 0 < info.fps <= 1000 else 30.0
+    frames = max(1, math.ceil(fps * seconds))
+    size = frame_size if frame_size is not None else decoded_frame_bytes(info)
+    # row padding: FFmpeg pads each row of each plane (up to 64 bytes; much of a small frame's size)
+    padding = size // 16 + 3 * 64 * info.height + 4096
+    return min(max_bytes, frames * (size + padding))
 
 
 def frame_bytes(frame: "av.VideoFrame") -> int:

@@ -10,7 +10,7 @@ import pytest
 
 from stn_stab.io.decoding import FrameDecoder
 from stn_stab.io.errors import CorruptVideoError
-from stn_stab.io.frame_cache import FrameCache, frame_bytes
+from stn_stab.io.frame_cache import FrameCache, decoded_frame_bytes, frame_bytes, frame_cache_budget
 
 
 def _one_frame_bytes(path: str) -> int:
@@ -177,3 +177,55 @@ class TestFrameCache:
     def test_needs_no_torch(self):
         code = "import sys; import stn_stab.io.frame_cache; sys.exit('torch' in sys.modules)"
         assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+class TestFrameCacheBudget:
+    """The budget is a few seconds of the input's frames, at most the given maximum."""
+
+    def _info(self, square_mp4, **changes):
+        import dataclasses
+
+        from stn_stab.io.probe import probe_video
+
+        return dataclasses.replace(probe_video(square_mp4.path), **changes)
+
+    @pytest.mark.parametrize("pix_fmt, expected", [("yuv420p", 1280 * 720 * 3 // 2), ("nv12", 1280 * 720 * 3 // 2),
+                                                   ("rgb24", 1280 * 720 * 3), ("yuv444p", 1280 * 720 * 3),
+                                                   ("yuv420p10le", 1280 * 720 * 3)])
+    def test_decoded_frame_bytes(self, square_mp4, pix_fmt, expected):
+        bit_depth = 10 if "10" in pix_fmt else 8
+        info = self._info(square_mp4, width=1280, height=720, pix_fmt=pix_fmt, bit_depth=bit_depth)
+        assert decoded_frame_bytes(info) == expected
+
+    def test_against_real_frames(self, square_mp4):
+        # the estimate, with its padding allowance, holds at least the frames FFmpeg's buffers take
+        from stn_stab.io.probe import probe_video
+
+        info = probe_video(square_mp4.path)
+        budget = frame_cache_budget(info, 10 ** 9, seconds=0.2)  # 5 frames at 25 fps
+        cache = FrameCache(budget)
+        for _ in FrameDecoder(square_mp4.path).decode(cache):
+            pass
+        assert 5 <= len(cache) <= 10 and cache.nbytes <= budget
+
+    def test_seconds_and_cap(self, square_mp4):
+        info = self._info(square_mp4, width=1280, height=720, pix_fmt="yuv420p", fps=30.0)
+        one = frame_cache_budget(info, 10 ** 12, seconds=1.0)
+        assert frame_cache_budget(info, 10 ** 12, seconds=5.0) == 5 * one
+        assert 30 * 1280 * 720 * 3 // 2 <= one < 1.25 * 30 * 1280 * 720 * 3 // 2
+        assert frame_cache_budget(info, 10 ** 6, seconds=5.0) == 10 ** 6  # the user's maximum holds
+        assert frame_cache_budget(info, 0) == 0
+        assert frame_cache_budget(info, 10 ** 12, frame_size=100, seconds=1.0) == 30 * (100 + 6 + 3 * 64 * 720
+                                                                                         + 4096)
+
+    def test_no_frame_rate(self, square_mp4):
+        info = self._info(square_mp4, fps=0.0)
+        assert frame_cache_budget(info, 10 ** 12, seconds=1.0) == frame_cache_budget(
+            self._info(square_mp4, fps=30.0), 10 ** 12, seconds=1.0)
+
+    def test_errors(self, square_mp4):
+        info = self._info(square_mp4)
+        with pytest.raises(ValueError):
+            frame_cache_budget(info, -1)
+        with pytest.raises(ValueError):
+            frame_cache_budget(info, 10, seconds=-1.0)
