@@ -30,6 +30,7 @@ nav:
   - Home: index.md
   - Conventions: conventions.md
   - Stabilising videos: stabilising.md
+  - Reliability: reliability.md
   - Embedding and export: embedding.md
   - Training: training.md
   - Datasets (Algorithm 1): dataset.md
