@@ -407,4 +407,72 @@ class FrameDecoder:
         return array
 
 
-__all__ = ["PIXEL_FORMATS", "DecodeReport", "DecoderConfig", "FrameDecoder", "VideoDamageWarning", "check_int"]
+#: how far ahead in the expected timestamps :func:`align_to_pts` looks for a frame's stamp before calling the frame
+#: an extra one
+ALIGN_LOOKAHEAD = 256
+
+
+class Alignment:
+    """What :func:`align_to_pts` did: frames repeated for missing timestamps, extra frames dropped."""
+
+    def __init__(self) -> None:
+        self.repeated = 0
+        self.dropped = 0
+
+    def __repr__(self) -> str:
+        return f"Alignment(repeated={self.repeated}, dropped={self.dropped})"
+
+
+def align_to_pts(frames: Iterable[Tuple[np.ndarray, int]], expected: List[int],
+                 alignment: Optional[Alignment] = None, path: str = "") -> Iterator[Tuple[np.ndarray, int]]:
+    """``frames`` made to match ``expected``, the timestamps an earlier pass over the same file gave, one for one.
+
+    A damaged file can decode to other frames in another pass: frame-threaded decoding (FFmpeg's threads) conceals
+    damage differently from the single-threaded decoding of the motion pass. A second pass that yields frames
+    by position would then pair frames with the wrong corrections and timestamps. Here a frame whose stamp is
+    the next expected one passes; a stamp found further ahead (within :data:`ALIGN_LOOKAHEAD`) means the
+    expected frames before it are missing, and the previous frame is repeated with their stamps (the next one
+    where none came yet); a stamp not expected is dropped; expected stamps left at the end repeat the last frame.
+    The result has exactly ``expected``'s stamps, in its order. An undamaged file passes through unchanged.
+
+    Args:
+        frames: ``(image, pts)`` of a decoding (:class:`FrameDecoder`, or a replay).
+        expected: the earlier pass's timestamps, as decoded (before any retiming).
+        alignment: counts the repeated and dropped frames, if given.
+        path: the file, for the warning.
+
+    Warns:
+        VideoDamageWarning: frames were repeated or dropped.
+    """
+    counts = alignment if alignment is not None else Alignment()
+    j = 0
+    last: Optional[np.ndarray] = None
+    for image, stamp in frames:
+        if j < len(expected) and stamp == expected[j]:
+            found = j
+        else:
+            window = expected[j:j + ALIGN_LOOKAHEAD]
+            found = j + window.index(stamp) if stamp in window else -1
+        if found < 0:  # a frame the earlier pass did not give
+            counts.dropped += 1
+            continue
+        for missing in expected[j:found]:  # frames the earlier pass gave, missing here
+            counts.repeated += 1
+            yield (last if last is not None else image).copy(), missing
+        kept = image if image.flags.owndata else image.copy()  # a view may be reused by the next decode
+        yield image, stamp
+        last = kept
+        j = found + 1
+    if last is not None:
+        for missing in expected[j:]:
+            counts.repeated += 1
+            yield last.copy(), missing
+    elif j < len(expected):
+        raise CorruptVideoError(f"{path}: no frame decoded in this pass (the earlier one gave {len(expected)})")
+    if counts.repeated or counts.dropped:
+        warnings.warn(f"{path}: this pass decoded other frames than the first ({counts.repeated} repeated, "
+                      f"{counts.dropped} dropped to match it; damaged file)", VideoDamageWarning, stacklevel=2)
+
+
+__all__ = ["PIXEL_FORMATS", "Alignment", "DecodeReport", "DecoderConfig", "FrameDecoder", "VideoDamageWarning",
+           "align_to_pts", "check_int"]

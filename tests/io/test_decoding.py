@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from stn_stab.io.decoding import MAX_DAMAGED_BEFORE_FIRST_FRAME, DecoderConfig, FrameDecoder, VideoDamageWarning
+from stn_stab.io.decoding import (
+    MAX_DAMAGED_BEFORE_FIRST_FRAME,
+    Alignment,
+    DecoderConfig,
+    FrameDecoder,
+    VideoDamageWarning,
+    align_to_pts,
+)
 from stn_stab.io.errors import CorruptVideoError
 from stn_stab.io.probe import probe_video
 from stn_stab.io.video import VideoReader
@@ -219,3 +226,80 @@ class TestDamagedPackets:
         whole = [stamp for _, stamp in FrameDecoder(clip.path, "gray")]
         assert report.skipped_packets == 3 and 20 <= len(stamps) < 27 and stamps == whole[-len(stamps):]
         assert len(texts) == 2  # the skipped packets, and the frames they cost
+
+
+class TestAlignToPts:
+    """A second pass over a damaged file yields exactly the first pass's timestamps."""
+
+    def _frames(self, stamps):
+        return [(np.full((2, 2), s % 256, np.uint8), s) for s in stamps]
+
+    def _aligned(self, got, expected):
+        import warnings
+
+        alignment = Alignment()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            out = list(align_to_pts(self._frames(got), expected, alignment, "x.mp4"))
+        return out, alignment, [str(w.message) for w in caught]
+
+    def test_unchanged(self):
+        out, alignment, texts = self._aligned([0, 1, 2, 3], [0, 1, 2, 3])
+        assert [s for _, s in out] == [0, 1, 2, 3] and texts == [] and alignment.repeated == alignment.dropped == 0
+
+    def test_missing_frames_repeat_the_previous(self):
+        out, alignment, texts = self._aligned([0, 1, 4, 5], [0, 1, 2, 3, 4, 5])
+        assert [s for _, s in out] == [0, 1, 2, 3, 4, 5]
+        assert [int(image[0, 0]) for image, _ in out] == [0, 1, 1, 1, 4, 5]
+        assert alignment.repeated == 2 and texts == ["x.mp4: this pass decoded other frames than the first "
+                                                     "(2 repeated, 0 dropped to match it; damaged file)"]
+
+    def test_extra_frames_dropped(self):
+        out, alignment, _ = self._aligned([0, 1, 7, 2, 3], [0, 1, 2, 3])
+        assert [s for _, s in out] == [0, 1, 2, 3] and alignment.dropped == 1
+
+    def test_missing_at_the_start_and_end(self):
+        out, alignment, _ = self._aligned([2, 3], [0, 1, 2, 3, 4])
+        assert [s for _, s in out] == [0, 1, 2, 3, 4]
+        assert [int(image[0, 0]) for image, _ in out] == [2, 2, 2, 3, 3] and alignment.repeated == 3
+
+    def test_repeated_stamps_in_the_file(self):
+        out, _, texts = self._aligned([0, 5, 5, 9], [0, 5, 5, 9])
+        assert [s for _, s in out] == [0, 5, 5, 9] and texts == []
+
+    def test_nothing_decoded(self):
+        with pytest.raises(CorruptVideoError, match="no frame decoded"):
+            list(align_to_pts(iter([]), [0, 1], path="x.mp4"))
+
+    def test_threaded_and_single_threaded_passes_of_a_damaged_file(self, tmp_path, helpers):
+        # frame-threaded decoding conceals damage differently from single-threaded decoding: find such a file
+        # (seeded), then check that the aligned second pass gives the first pass's timestamps
+        import random
+        import warnings
+
+        clip = helpers.encode_video(str(tmp_path / "n.mp4"), helpers.noise_frames(40, seed=3), options={"g": "8"})
+        data = open(clip.path, "rb").read()
+        packets = _demuxed(clip.path, "video")
+        rng = random.Random(0)
+        path = str(tmp_path / "damaged.mp4")
+        for _ in range(40):
+            damaged = bytearray(data)
+            for _ in range(rng.randint(1, 3)):
+                pos, size, _ = packets[rng.randrange(1, len(packets))]
+                count = rng.randint(1, size)
+                damaged[pos:pos + count] = bytes(rng.randrange(256) for _ in range(count))
+            open(path, "wb").write(bytes(damaged))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                try:
+                    info = probe_video(path)
+                    first = [stamp for _, stamp in FrameDecoder(path, "luma", decode_threads=1, info=info)]
+                    second = FrameDecoder(path, "yuv420p", info=info)
+                    plain = [stamp for _, stamp in second]
+                except CorruptVideoError:
+                    continue
+                if plain != first:
+                    aligned = [stamp for _, stamp in align_to_pts(iter(second), first, path=path)]
+                    assert aligned == first
+                    return
+        pytest.skip("no seed gave different frames in the two passes with this FFmpeg build and core count")
