@@ -41,7 +41,7 @@ FAST_KINDS = (["garble_packet"] * 2 + ["mkv_block_id", "latin1_title", "ftyp_bra
               + ["flip_header"] * 2 + ["truncate"] * 4 + ["swap_boxes"] * 2 + ["huge_size"] * 2
               + ["wrong_extension"] * 2 + ["frames_0", "frames_1", "frames_2", "audio_only", "image_png",
                                            "image_jpg", "flip_audio"])
-SLOW_CASES = 200
+SLOW_CASES = int(os.environ.get("STN_FUZZ_CASES", "200"))  # per slow test; the variable sets another count
 
 # The driver: for each case, FFmpeg's own count of decodable frames (lenient: failing packets skipped, as ffmpeg
 # does), then the command line on it, its stderr captured; a watchdog ends the process on a hang.
