@@ -37,7 +37,7 @@ from av.video.reformatter import VideoReformatter
 
 from stn_stab.io.decoding import FrameDecoder
 
-_FRAME, _DONE, _WARNING, _ERROR = b"f", b"d", b"w", b"e"
+_FRAME, _DONE, _WARNING, _ERROR, _REPORT = b"f", b"d", b"w", b"e", b"r"
 _ACK = b"a"
 _HEADER = 16  # bytes: done flag, then the number of frames decoded (int64)
 _PTS = 8  # bytes of each slot's timestamp (int64), before its image
@@ -116,8 +116,9 @@ class DecodingProcess:
 
     An image is a view of the shared memory, valid until the next one is taken (copy it to keep it). An error
     of the decoding (e.g. :class:`~stn_stab.io.errors.CorruptVideoError`) is raised in the parent where the
-    frame it concerns would have come, and its warnings are issued there too. :meth:`close` (also at the end of
-    the iteration, and as a context manager) ends the child.
+    frame it concerns would have come, and its warnings are issued there too; the child's
+    :class:`~stn_stab.io.decoding.DecodeReport` becomes ``decoder.last_report`` at the end. :meth:`close` (also at
+    the end of the iteration, and as a context manager) ends the child.
 
     Args:
         decoder: the frames to give.
@@ -191,11 +192,13 @@ class DecodingProcess:
                 self._frames.memory[0] = 1
                 for warning in caught:
                     self._send(notices, _WARNING, (warning.category, str(warning.message)))
+                self._send(notices, _REPORT, self.decoder.last_report)
                 notices.write(_DONE)
                 code = 0
             except BrokenPipeError:  # the parent is gone or stopped reading
                 pass
             except BaseException as err:  # noqa: BLE001 - handed to the parent
+                self._send(notices, _REPORT, self.decoder.last_report)
                 self._send(notices, _ERROR, err)
         except BaseException:  # noqa: BLE001, S110 - nothing can be reported any more
             pass
@@ -236,6 +239,8 @@ class DecodingProcess:
                 elif kind == _WARNING:
                     category, message = self._receive()
                     warnings.warn(message, category, stacklevel=2)
+                elif kind == _REPORT:
+                    self.decoder.last_report = self._receive()  # what the child's decoding found
                 elif kind == _ERROR:
                     raise self._receive()
                 elif kind == _DONE:
@@ -243,6 +248,9 @@ class DecodingProcess:
                     return
                 else:
                     raise RuntimeError(f"{self.decoder.config.path}: the decoding process ended unexpectedly")
+        except GeneratorExit:  # closed by the garbage collector, maybe while an interrupt unwinds: cannot raise
+            self.close(interruptible=False)
+            raise
         finally:
             self.close()
 
@@ -268,24 +276,35 @@ class DecodingProcess:
         (count,) = struct.unpack_from("q", self._frames.memory, 8)
         return SharedFrameTail(self._tail_decoder, self._tail, count)
 
-    def close(self) -> None:
-        """End the child (at once, if it is still decoding) and wait for it; the images given stay valid."""
+    def close(self, interruptible: bool = True) -> None:
+        """End the child (at once, if it is still decoding) and wait for it; the images given stay valid.
+
+        A signal's exception (a second Ctrl-C) while waiting does not leave the child unreaped: it is raised
+        once the child is gone, or dropped where ``interruptible`` is False (a generator being closed).
+        """
         if self.pid <= 0:
             return
+        pending: Optional[BaseException] = None
         try:
             os.kill(self.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
-        try:
-            os.waitpid(self.pid, 0)
-        except ChildProcessError:
-            pass
+        while True:
+            try:
+                os.waitpid(self.pid, 0)
+                break
+            except ChildProcessError:
+                break
+            except BaseException as err:  # noqa: BLE001 - a signal's exception: raised once the child is reaped
+                pending = pending if pending is not None else err
         self.pid = 0
         self._notices.close()
         try:
             self._acks.close()
         except BrokenPipeError:
             pass
+        if pending is not None and interruptible:
+            raise pending
 
     def __enter__(self) -> "DecodingProcess":
         return self

@@ -16,9 +16,10 @@ import av.error
 import numpy as np
 import torch
 
-from stn_stab.io.atomic import AtomicOutputFile
+from stn_stab.io.atomic import AtomicOutputFile, write_error
 from stn_stab.io.audio import AudioPassthrough
-from stn_stab.io.decoding import PIXEL_FORMATS, FrameDecoder, check_int
+from stn_stab.io.decoding import PIXEL_FORMATS, DecodeReport, FrameDecoder, check_int
+from stn_stab.io.errors import VideoError
 from stn_stab.io.paths import check_output_path, check_output_target
 from stn_stab.io.probe import (
     ColorTags,
@@ -62,9 +63,11 @@ class VideoReader:
     reader keeps one ``uint8`` batch buffer and never references a batch it has yielded. Each ``iter()``
     opens the file anew, so a reader can be iterated several times.
 
-    Damage: a decode error or a packet the demuxer flags as corrupt raises :class:`CorruptVideoError`
-    (after the batches before it were yielded); a file that just ends early (cut at a packet boundary)
-    gives a ``RuntimeWarning`` when its header stated more frames.
+    Damage (see :class:`~stn_stab.io.decoding.FrameDecoder`): a packet that fails to decode or that the demuxer
+    flags as corrupt is skipped (its frame dropped, the others keep their timestamps), and a file that ends
+    before the frames its header or duration states gives a :class:`~stn_stab.io.decoding.VideoDamageWarning`;
+    :attr:`last_report` counts both. With ``strict`` either is a :class:`CorruptVideoError` (after the
+    batches before it were yielded).
 
     Timestamps: ``pts`` are the decoded frames' ``pts``; when a container gives none (raw streams), the
     best-effort timestamp is used, else one frame interval after the previous frame.
@@ -87,6 +90,7 @@ class VideoReader:
             on the calling thread only: for a reader that runs in its own thread beside other work (the
             CLI's motion pass), where FFmpeg's extra threads would only compete for the same cores.
         info: the file's :class:`VideoInfo` when it was probed already (else it is probed here).
+        strict: damage is an error, not a warning (see above).
 
     Attributes:
         info: the :class:`VideoInfo` of the file (probed on construction, so bad files fail early).
@@ -94,8 +98,8 @@ class VideoReader:
 
     Raises:
         VideoNotFoundError, NotAVideoError, NoVideoStreamError: on construction, see :func:`probe_video`.
-        CorruptVideoError: during iteration, when FFmpeg fails to demux or decode; the batches before the
-            damage have been yielded already.
+        CorruptVideoError: during iteration, when nothing decodes, or on damage with ``strict``; the batches
+            before it have been yielded already.
 
     Example:
         >>> for batch in VideoReader("clip.mp4", batch_size=8):  # doctest: +SKIP
@@ -113,13 +117,14 @@ class VideoReader:
         shrink: int = 1,
         decode_threads: int = 0,
         info: Optional[VideoInfo] = None,
+        strict: bool = False,
     ) -> None:
         self.batch_size = check_int("batch_size", batch_size, 1)
         if not isinstance(dtype, torch.dtype) or not (dtype.is_floating_point or dtype == torch.uint8):
             raise TypeError(f"dtype must be a floating torch.dtype or torch.uint8, got {dtype}")
         if pixel_format == "yuv420p" and dtype != torch.uint8:
             raise ValueError("pixel_format 'yuv420p' gives packed uint8 planes: use dtype=torch.uint8")
-        self.decoder = FrameDecoder(path, pixel_format, shrink, decode_threads, max_frames, info)
+        self.decoder = FrameDecoder(path, pixel_format, shrink, decode_threads, max_frames, info, strict)
         self.channels = 3 if pixel_format == "rgb24" else 1
         self.device = torch.device(device)
         self.dtype = dtype
@@ -144,6 +149,11 @@ class VideoReader:
     def info(self) -> VideoInfo:
         """The file's :class:`VideoInfo`."""
         return self.decoder.info
+
+    @property
+    def last_report(self) -> Optional[DecodeReport]:
+        """The :class:`~stn_stab.io.decoding.DecodeReport` of the latest iteration (``None`` before the first)."""
+        return self.decoder.last_report
 
     @property
     def time_base(self) -> Fraction:
@@ -230,9 +240,11 @@ def _chroma_even_size(width: int, height: int, pix_fmt: str) -> Tuple[int, int]:
 class VideoWriter:
     """Encode ``(N, 3, H, W)`` RGB frame tensors into a video file, atomically.
 
-    The file is written to a hidden temporary file next to ``path`` (``.name.tmp-XXXX.ext``) and renamed
-    onto ``path`` by :meth:`close` only when everything succeeded; on an exception (inside the ``with``
-    block, or while encoding) the temporary file is deleted and an existing ``path`` is left untouched.
+    The file is written to a hidden temporary file next to ``path`` (``.name.tmp-<pid>-<host>-<random>.ext``)
+    and renamed onto ``path`` by :meth:`close` only when everything succeeded; on an exception (inside the
+    ``with`` block, or while encoding) the temporary file is deleted and an existing ``path`` is left untouched.
+    One left by a killed run (SIGKILL) is removed by the next writer of ``path``
+    (:func:`~stn_stab.io.atomic.remove_stale_temporaries`).
 
     Timing: with ``pts`` given to :meth:`write`, the frames keep those timestamps, read in ``time_base``
     units (pass the input's ``info.time_base`` with the reader's pts), so a variable frame rate is
@@ -246,9 +258,11 @@ class VideoWriter:
     Rotation: ``rotation`` (degrees counter-clockwise, :attr:`VideoInfo.rotation`) is stored as the stream's
     display matrix, so players show the output as they show the input. The pixels are not rotated.
 
-    Audio: with ``audio_from`` (usually the input file), its first audio stream is remuxed without
-    re-encoding, interleaved with the video; codecs the container cannot hold are re-encoded to AAC (see
-    :class:`~stn_stab.io.audio.AudioPassthrough`). A file without audio gives a video without audio.
+    Audio and subtitles: with ``audio_from`` (usually the input file), every audio and subtitle stream is
+    remuxed without re-encoding, interleaved with the video; audio codecs the container cannot hold are
+    re-encoded to AAC, subtitles it cannot hold are dropped with a
+    :class:`~stn_stab.io.audio.StreamDroppedWarning` naming each (see :class:`~stn_stab.io.audio.AudioPassthrough`).
+    A file without them gives a video without them.
 
     Args:
         path: output file; extension in :data:`~stn_stab.io.paths.SUPPORTED_OUTPUT_EXTENSIONS`.
@@ -261,17 +275,26 @@ class VideoWriter:
         pix_fmt: pixel format of the encoded video.
         time_base: unit of the ``pts`` given to :meth:`write` (default ``1 / fps``).
         rotation: display rotation to store, ``None`` or 0 for none.
-        audio_from: file whose audio track is copied, ``None`` for no audio.
+        audio_from: file whose audio and subtitle tracks are copied, ``None`` for none.
         options: extra encoder options, e.g. ``{"qp": "0"}``.
         color: colour tags (matrix, range, primaries, transfer) to store: the input's (``info.color``) when
             its YUV planes are written as they are (:meth:`write_yuv420`); ``None``: unspecified.
         sample_aspect_ratio: the shape of a pixel to store (``info.sample_aspect_ratio``: a crop keeps the
             input's, so players show the output as wide as the input); ``None``: unstated (square).
+        overwrite: whether an existing ``path`` may be replaced; False refuses it here and never replaces a
+            file that appears while writing (:class:`~stn_stab.io.atomic.AtomicOutputFile`).
+        strict: damaged audio or subtitle packets are an error instead of being skipped with a warning.
+
+    Errors of writing (no space left on the device, a file-size limit, an I/O error), here or in :meth:`write`
+    and :meth:`close`, are :class:`~stn_stab.io.errors.OutputWriteError` s that name ``path``, never the
+    temporary file (which is deleted).
 
     Raises:
         TypeError, ValueError: bad arguments.
         OutputPathError: see :func:`~stn_stab.io.paths.check_output_target`; also when ``path`` is the
             ``audio_from`` file.
+        OutputWriteError: the temporary file cannot be opened for writing.
+        OutputExistsError: ``path`` exists and ``overwrite`` is False.
 
     Example:
         >>> with VideoWriter("out.mp4", fps=info.fps_fraction, width=64, height=48,
@@ -296,6 +319,8 @@ class VideoWriter:
         options: Optional[Dict[str, str]] = None,
         color: Optional[ColorTags] = None,
         sample_aspect_ratio: Optional[Fraction] = None,
+        overwrite: bool = True,
+        strict: bool = False,
     ) -> None:
         self.path = os.fspath(path)
         self.fps = _to_fraction("fps", fps)
@@ -316,7 +341,7 @@ class VideoWriter:
         self.output_size = _chroma_even_size(self.width, self.height, pix_fmt)
         if min(self.output_size) < 1:
             raise ValueError(f"frames of {self.width}x{self.height} are too small for {pix_fmt}")
-        check_output_target(self.path)
+        check_output_target(self.path, overwrite)
         if audio_from is not None:
             check_output_path(audio_from, self.path)  # never replace the file we read audio from
 
@@ -332,7 +357,7 @@ class VideoWriter:
         self._with_pts: Optional[bool] = None
         self._last_pts: Optional[int] = None
         self._audio: Optional[AudioPassthrough] = None
-        self._file = AtomicOutputFile(self.path)
+        self._file = AtomicOutputFile(self.path, overwrite)
         try:
             self._container = av.open(self._file.temp_path, mode="w")
             stream = self._container.add_stream(codec, rate=self.fps, options=encoder_options)
@@ -353,10 +378,20 @@ class VideoWriter:
                 self._set_rotation(stream, float(rotation))
             self._stream = stream
             if audio_from is not None:
-                self._audio = AudioPassthrough(audio_from, self._container)
-        except BaseException:
+                self._audio = AudioPassthrough(audio_from, self._container, strict=strict)
+        except BaseException as err:
             self._abort()
+            self._raise_named(err)
             raise
+
+    def _raise_named(self, err: BaseException) -> None:
+        """Raise an :class:`~stn_stab.io.errors.OutputWriteError` naming :attr:`path` for an error of writing the
+        temporary file (no space left, an I/O error: FFmpeg names the temporary file); return for other errors."""
+        if isinstance(err, VideoError) or not isinstance(err, Exception):
+            return
+        temp = getattr(getattr(self, "_file", None), "temp_path", None)
+        if isinstance(err, OSError) or (temp is not None and temp in str(err)):
+            raise write_error(self.path, err, "cannot write the video") from None
 
     @staticmethod
     def _set_rotation(stream, degrees: float) -> None:
@@ -373,7 +408,18 @@ class VideoWriter:
     @property
     def has_audio(self) -> bool:
         """True when the output gets an audio stream."""
-        return self._audio is not None and self._audio.active
+        return self._audio is not None and any(t.kind == "audio" for t in self._audio.tracks)
+
+    @property
+    def kept_streams(self) -> List[str]:
+        """The audio and subtitle streams of ``audio_from`` the output gets, described as
+        :func:`~stn_stab.io.audio.describe_stream` does (``[]`` without ``audio_from``)."""
+        return [] if self._audio is None else [t.description for t in self._audio.tracks]
+
+    @property
+    def dropped_streams(self) -> List[str]:
+        """Why each audio or subtitle stream of ``audio_from`` that the output cannot hold was dropped."""
+        return [] if self._audio is None else list(self._audio.dropped)
 
     def __enter__(self) -> "VideoWriter":
         return self
@@ -484,8 +530,9 @@ class VideoWriter:
                 self.frames_written += 1
             if self._audio is not None:
                 self._audio.mux_until(float(self._last_pts * self.time_base))
-        except BaseException:
+        except BaseException as err:
             self._abort()
+            self._raise_named(err)
             raise
 
     def close(self) -> None:
@@ -493,6 +540,7 @@ class VideoWriter:
 
         Raises:
             ValueError: no frame was written (then no file is created).
+            OutputWriteError: writing failed (no space left...); the message names :attr:`path`.
         """
         if self._closed:
             return
@@ -505,25 +553,31 @@ class VideoWriter:
                 self._audio.finish()
             self._container.close()
             self._file.commit()
-        except BaseException:
+        except BaseException as err:
             self._abort()
+            self._raise_named(err)
             raise
         self._closed = True
 
     def _abort(self) -> None:
-        """Drop everything written so far: close the files and delete the temporary file."""
+        """Drop everything written so far: close the files and delete the temporary file.
+
+        The temporary file is deleted even when a second interrupt arrives meanwhile (that one is raised after).
+        """
         self._closed = True
-        if self._audio is not None:
-            try:
-                self._audio.close()
-            except Exception:
-                pass
-        container = getattr(self, "_container", None)
-        if container is not None:
-            try:
-                container.close()
-            except Exception:  # a half-written container may fail to write its trailer; it is deleted anyway
-                pass
-        file = getattr(self, "_file", None)
-        if file is not None:
-            file.discard()
+        try:
+            if self._audio is not None:
+                try:
+                    self._audio.close()
+                except Exception:
+                    pass
+            container = getattr(self, "_container", None)
+            if container is not None:
+                try:
+                    container.close()
+                except Exception:  # a half-written container may fail to write its trailer; it is deleted anyway
+                    pass
+        finally:
+            file = getattr(self, "_file", None)
+            if file is not None:
+                file.discard()
