@@ -14,6 +14,8 @@ from stn_stab.synthesis.integer_translate import integer_translate
 from stn_stab.synthesis.scale_clamp import scale_clamp
 
 SYNTHESES: List[str] = ["warp", "translate"]
+#: what the estimator's BatchNorm layers do in training mode when ``train_estimator=True``
+ESTIMATOR_BN_MODES: List[str] = ["eval", "train"]
 #: how the motion to the previous frames is obtained for planners that need several lags (Ch. 5/6)
 LAG_MOTIONS: List[str] = ["direct", "chained"]
 
@@ -32,8 +34,23 @@ class StabilizerModule(nn.Module):
     ``forward(video)`` runs the three stages on ``(T, C, H, W)`` or ``(B, T, C, H, W)`` float video in
     [0, 1] and returns the stabilised, border-cropped video ``(..., T, C, H', W')``. With
     ``synthesis="warp"`` it is differentiable end to end, from the output pixels back to the
-    localisation network's weights, so it can be trained or used as a pre-processing layer. The device
-    and dtype follow the input.
+    localisation network's weights, so it can be trained or used as a pre-processing layer.
+
+    Training mode: by default the estimator is frozen (``requires_grad`` False) and stays in eval mode
+    whatever ``.train()`` is called on (this module or a model holding it): in training mode the
+    network's BatchNorm layers would normalise by the statistics of each batch of frame pairs instead of
+    the learned ones, which breaks the motion estimates, and would overwrite the running statistics.
+    Gradients still flow through the frozen estimator to the input video. ``train_estimator=True`` makes
+    the estimator trainable; its BatchNorm layers then stay in eval mode (``estimator_bn="eval"``,
+    the usual fine-tuning choice: the learned statistics are kept, their affine weights train) or follow
+    ``.train()`` (``estimator_bn="train"``: batch statistics, running statistics updated).
+
+    Dtypes: the output has the input's dtype and device. float16 and bfloat16 video (on CPU, where the
+    resizing kernels have no half-precision version) are processed in float32; float64 video is
+    processed in float64, its motion estimated by the network in the network's own dtype. Under
+    ``torch.autocast`` the stabiliser runs with autocast disabled: the camera path, its smoothing and
+    the Gauss-Newton refinement need float32 at least (in bfloat16 the estimated shifts are off by
+    pixels), and the network's share of a training step is small.
 
     Args:
         estimator: the motion estimator (e.g. ``MotionEstimator.pretrained()``).
@@ -46,15 +63,22 @@ class StabilizerModule(nn.Module):
             estimates every lagged pair with the network, as the thesis does (n estimates per frame);
             ``"chained"`` estimates lag 1 only and composes the others
             (:func:`~stn_stab.planning.camera_path.chain_lags`). No effect on lag-1 planners.
+        train_estimator: make the estimator's parameters trainable and let ``.train()`` reach it (see
+            above); ``False`` (default) freezes it and keeps it in eval mode.
+        estimator_bn: with ``train_estimator=True``, the estimator's BatchNorm layers in training mode:
+            ``"eval"`` (default, learned statistics kept) or ``"train"`` (batch statistics).
     """
 
     synthesis: str
     crop_ratio: float
     clamp_scale: bool
     lag_motion: str
+    train_estimator: bool
+    estimator_bn: str
 
     def __init__(self, estimator: MotionEstimator, planner: nn.Module, synthesis: str = "warp",
-                 crop_ratio: float = 0.1, clamp_scale: bool = False, lag_motion: str = "direct") -> None:
+                 crop_ratio: float = 0.1, clamp_scale: bool = False, lag_motion: str = "direct",
+                 train_estimator: bool = False, estimator_bn: str = "eval") -> None:
         super().__init__()
         if synthesis not in SYNTHESES:
             raise ValueError(f"synthesis must be one of {SYNTHESES}, got {synthesis!r}")
@@ -62,12 +86,34 @@ class StabilizerModule(nn.Module):
             raise ValueError(f"lag_motion must be one of {LAG_MOTIONS}, got {lag_motion!r}")
         if not 0.0 <= crop_ratio < 1.0:
             raise ValueError(f"crop_ratio must be in [0, 1), got {crop_ratio}")
+        if estimator_bn not in ESTIMATOR_BN_MODES:
+            raise ValueError(f"estimator_bn must be one of {ESTIMATOR_BN_MODES}, got {estimator_bn!r}")
         self.estimator = estimator
         self.planner = planner
         self.synthesis = synthesis
         self.crop_ratio = float(crop_ratio)
         self.clamp_scale = clamp_scale
         self.lag_motion = lag_motion
+        self.train_estimator = bool(train_estimator)
+        self.estimator_bn = estimator_bn
+        # follows .to(dtype) / .double() of this module: the dtype the estimator's weights have, so frames
+        # are handed to it in that dtype (a float64 video to a float32 network, and the reverse)
+        self.register_buffer("_weight_dtype", torch.zeros(0), persistent=False)
+        if not self.train_estimator:
+            estimator.requires_grad_(False)
+        self.train(self.training)
+
+    def train(self, mode: bool = True) -> "StabilizerModule":
+        """Set training mode; the estimator follows only with ``train_estimator=True`` (its BatchNorm layers
+        as ``estimator_bn`` says)."""
+        super().train(mode)
+        if not self.train_estimator:
+            self.estimator.eval()
+        elif mode and self.estimator_bn == "eval":
+            for layer in self.estimator.modules():
+                if isinstance(layer, nn.modules.batchnorm._BatchNorm):
+                    layer.eval()
+        return self
 
     def lags(self) -> List[int]:
         """The frame lags to estimate: the planner's (``[1]`` for the path filters, ``1..n`` for Ch. 5/6), or
@@ -109,13 +155,27 @@ class StabilizerModule(nn.Module):
         return homography_warp(frames, crop_homo @ stable_homo_cur, (out_h, out_w), "bilinear", "zeros")
 
     def stabilize(self, video: Tensor) -> Tensor:
-        """All three stages on one video ``(T, C, H, W)``."""
+        """All three stages on one video ``(T, C, H, W)``, with autocast disabled (see the class docstring)."""
         if video.dim() != 4:
             raise ValueError(f"video must be (T, C, H, W), got {video.shape}")
+        if not torch.jit.is_scripting():
+            # a nested `if`: TorchScript compiles only the branch a bare `is_scripting()` leaves live
+            if torch.is_autocast_enabled(video.device.type):
+                with torch.autocast(video.device.type, enabled=False):
+                    return self._stabilize(video)
+        return self._stabilize(video)
+
+    def _stabilize(self, video: Tensor) -> Tensor:
         height, width = video.shape[-2], video.shape[-1]
-        past_homo_cur, valid = self.estimate(video)
-        corrections = self.plan(past_homo_cur, valid, height, width)
-        return self.render(video, corrections.to(video.dtype))
+        # float16 / bfloat16 frames are processed in float32, float64 in float64 (docstring)
+        work_dtype = torch.float64 if video.dtype == torch.float64 else torch.float32
+        frames = video.to(work_dtype)
+        weight_dtype = self._weight_dtype.dtype
+        past_homo_cur, valid = self.estimate(frames.to(weight_dtype))
+        path_dtype = torch.float64 if work_dtype == torch.float64 or weight_dtype == torch.float64 \
+            else torch.float32
+        corrections = self.plan(past_homo_cur.to(path_dtype), valid, height, width)
+        return self.render(frames, corrections.to(work_dtype)).to(video.dtype)
 
     def forward(self, video: Tensor) -> Tensor:
         """Stabilise ``(T, C, H, W)`` or ``(B, T, C, H, W)`` float video in [0, 1]."""

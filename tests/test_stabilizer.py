@@ -1,4 +1,5 @@
 import warnings
+from typing import List
 
 import pytest
 import torch
@@ -29,8 +30,9 @@ def tiny_estimator(seed: int = 0) -> MotionEstimator:
     return MotionEstimator(net, batch_size=8, lk_iterations=1, lk_coarse_iterations=1)
 
 
-def tiny_module(synthesis: str = "warp", crop_ratio: float = 0.1) -> StabilizerModule:
-    return StabilizerModule(tiny_estimator(), PathSmoothingPlanner(EWMA(0.3), "similarity"), synthesis, crop_ratio)
+def tiny_module(synthesis: str = "warp", crop_ratio: float = 0.1, train_estimator: bool = False) -> StabilizerModule:
+    return StabilizerModule(tiny_estimator(), PathSmoothingPlanner(EWMA(0.3), "similarity"), synthesis, crop_ratio,
+                            train_estimator=train_estimator)
 
 
 def video(frames: int = T, seed: int = 0) -> torch.Tensor:
@@ -116,7 +118,7 @@ class TestStabilizerModule:
             assert set(out[t].flatten().tolist()) <= values
 
     def test_end_to_end_gradient(self):
-        module = build_stabilizer("similarity-filter", estimator=tiny_estimator())
+        module = build_stabilizer("similarity-filter", estimator=tiny_estimator(), fps=30, train_estimator=True)
         module.train()
         frames = video()
         target = torch.rand(T, 3, *module.output_size(H, W), generator=torch.Generator().manual_seed(5))
@@ -129,7 +131,7 @@ class TestStabilizerModule:
 
     def test_in_sequential(self):
         conv = nn.Conv2d(3, 4, 3, padding=1)
-        model = nn.Sequential(tiny_module(), conv)
+        model = nn.Sequential(tiny_module(train_estimator=True), conv)
         out = model(video(3))
         assert out.shape == (3, 4, 44, 58)
         out.square().mean().backward()
@@ -154,7 +156,7 @@ class TestStabilizerModule:
     @pytest.mark.parametrize("method", [DEFAULT_METHOD, "translation-filter", "homography-ma"])
     def test_scripted_equals_eager(self, method):
         window = {"window": 3} if method == "homography-ma" else {}
-        module = build_stabilizer(method, estimator=tiny_estimator(), **window).eval()
+        module = build_stabilizer(method, estimator=tiny_estimator(), fps=30, **window).eval()
         frames = video()
         eager = module(frames)
         scripted = script(module)
@@ -190,3 +192,136 @@ class TestStabilizerModule:
         assert text.startswith("PathSmoothingPlanner(") and "warp" in text and "crop 0.1" in text
         # the path filter and its settings are named (the CLI's summary line)
         assert "EWMA(" in text and "model=similarity" in text and "still_camera=off" in text
+
+
+def _bn_stats(module: nn.Module) -> List[torch.Tensor]:
+    return [t.clone() for m in module.modules() if isinstance(m, nn.BatchNorm2d)
+            for t in (m.running_mean, m.running_var)]
+
+
+class Wrapper(nn.Module):
+    """A user's training model holding the stabiliser in front of its own layers."""
+
+    def __init__(self, stabilizer: StabilizerModule) -> None:
+        super().__init__()
+        self.stabilizer = stabilizer
+        self.conv = nn.Conv2d(3, 4, 3, padding=1)
+        self.bn = nn.BatchNorm2d(4)
+
+    def forward(self, video: torch.Tensor) -> torch.Tensor:
+        return self.bn(self.conv(self.stabilizer(video)))
+
+
+class TestTrainMode:
+    def test_estimator_frozen_and_in_eval_by_default(self):
+        model = Wrapper(tiny_module())
+        frames = video()
+        eval_motion = model.stabilizer.estimate(frames)[0]
+        eval_out = model.stabilizer(frames)
+        before = _bn_stats(model.stabilizer.estimator)
+        model.train()
+        assert model.training and model.stabilizer.training and model.bn.training
+        assert not model.stabilizer.estimator.training
+        assert not any(m.training for m in model.stabilizer.estimator.modules())
+        assert not any(p.requires_grad for p in model.stabilizer.estimator.parameters())
+        torch.testing.assert_close(model.stabilizer.estimate(frames)[0], eval_motion, atol=0.0, rtol=0.0)
+        out = model(frames)
+        torch.testing.assert_close(model.stabilizer(frames), eval_out, atol=0.0, rtol=0.0)
+        for new, old in zip(_bn_stats(model.stabilizer.estimator), before, strict=True):
+            assert torch.equal(new, old)
+        # the user's own layers train, and gradients still reach the input through the frozen estimator
+        frames = frames.clone().requires_grad_(True)
+        model(frames).square().mean().backward()
+        assert model.conv.weight.grad is not None and frames.grad is not None
+        assert float(frames.grad.abs().sum()) > 0.0
+        assert out.shape == (T, 4, 44, 58)
+
+    def test_batch_statistics_would_change_the_motion(self):
+        # the failure the default guards against: BatchNorm in training mode moves the estimates and the stats
+        module = tiny_module()
+        frames = video()
+        eval_motion = module.estimate(frames)[0]
+        unfrozen = StabilizerModule(tiny_estimator(), module.planner, train_estimator=True, estimator_bn="train")
+        before = _bn_stats(unfrozen.estimator)
+        unfrozen.train()
+        assert unfrozen.estimator.localization.features[0][1].training
+        assert (unfrozen.estimate(frames)[0] - eval_motion).abs().max() > 1e-3
+        assert any(not torch.equal(new, old) for new, old in zip(_bn_stats(unfrozen.estimator), before, strict=True))
+
+    def test_train_estimator_gets_gradients_with_bn_in_eval(self):
+        model = Wrapper(StabilizerModule(tiny_estimator(), PathSmoothingPlanner(EWMA(0.3), "similarity"),
+                                         train_estimator=True))
+        frames = video()
+        eval_motion = model.stabilizer.estimate(frames)[0]
+        before = _bn_stats(model.stabilizer.estimator)
+        model.train()
+        assert model.stabilizer.estimator.training
+        assert not any(isinstance(m, nn.BatchNorm2d) and m.training for m in model.stabilizer.estimator.modules())
+        torch.testing.assert_close(model.stabilizer.estimate(frames)[0], eval_motion, atol=0.0, rtol=0.0)
+        model(frames).square().mean().backward()
+        localization = model.stabilizer.estimator.localization
+        for param in (localization.features[0][0].weight, localization.head[-1].weight):
+            assert param.grad is not None and float(param.grad.abs().sum()) > 0.0
+        for new, old in zip(_bn_stats(model.stabilizer.estimator), before, strict=True):
+            assert torch.equal(new, old)
+        model.eval()
+        assert not model.stabilizer.estimator.training
+
+    def test_errors(self):
+        with pytest.raises(ValueError, match="estimator_bn"):
+            StabilizerModule(tiny_estimator(), LagAveragePlanner(3), estimator_bn="frozen")
+
+
+def _devices() -> List[str]:
+    return ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(),
+                                                                  reason="no CUDA device"))]
+
+
+class TestDtypes:
+    # half-precision video is processed in float32 and rounded once at the end: against the float32 module on
+    # the same (rounded) frames, the output differs by at most half a unit in the last place of values in
+    # [0, 1] (float16: 2**-11, bfloat16: 2**-8)
+    TOLERANCE = {torch.float16: 2.0 ** -11, torch.bfloat16: 2.0 ** -8}
+
+    @pytest.mark.parametrize("device", _devices())
+    @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+    def test_half_precision_input(self, dtype, device):
+        module = tiny_module().to(device)
+        frames = video().to(device, dtype)
+        out = module(frames)
+        assert out.dtype == dtype and out.device.type == device
+        reference = module(frames.float())
+        torch.testing.assert_close(out.float(), reference, atol=self.TOLERANCE[dtype], rtol=0.0)
+
+    @pytest.mark.parametrize("device", _devices())
+    def test_bfloat16_autocast(self, device):
+        model = Wrapper(build_stabilizer(DEFAULT_METHOD, estimator=tiny_estimator(), fps=30)).to(device)
+        frames = video().to(device)
+        reference = model.stabilizer(frames)
+        with torch.autocast(device, torch.bfloat16):
+            stable = model.stabilizer(frames)
+            out = model(frames)
+        # the stabiliser runs with autocast off: float32 out, the same as without autocast;
+        # the user's layers after it run in bfloat16
+        assert stable.dtype == torch.float32
+        torch.testing.assert_close(stable, reference, atol=1e-6, rtol=0.0)
+        assert out.dtype == torch.bfloat16
+        model.train()
+        with torch.autocast(device, torch.bfloat16):
+            model(frames).float().square().mean().backward()
+        assert model.conv.weight.grad is not None
+
+    @pytest.mark.parametrize("device", _devices())
+    def test_float64_input_float32_weights(self, device):
+        module = tiny_module().to(device)
+        frames = video().to(device)
+        out = module(frames.double())
+        assert out.dtype == torch.float64
+        # the same motion (the network sees the same float32 frames), planned and rendered in float64
+        torch.testing.assert_close(out, module(frames).double(), atol=1e-4, rtol=0.0)
+
+    def test_float64_weights_float32_input(self):
+        module = tiny_module().double()
+        out = module(video())
+        assert out.dtype == torch.float32
+        torch.testing.assert_close(out, tiny_module()(video()), atol=1e-4, rtol=0.0)
