@@ -1,12 +1,13 @@
 """The thesis's stabilisers (Ch. 5, 6, 7), selectable by name."""
 
+import warnings
 from typing import Optional
 
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathSmoothingPlanner
 from stn_stab.planning.path_smoothing import end_pad_frames
 from stn_stab.smoothing import build_smoother
-from stn_stab.smoothing.units import TABLE_7_2_HOMOGRAPHY, TABLE_7_3_TRANSLATION
+from stn_stab.smoothing.units import DEFAULT_FPS, TABLE_7_2_HOMOGRAPHY, TABLE_7_3_TRANSLATION, level_from_units
 from stn_stab.stabilizer import StabilizerModule
 from stn_stab.system_names import DEFAULT_LAG_MOTION, DEFAULT_METHOD, FILTERS, METHODS
 
@@ -39,10 +40,12 @@ def uses_full_frame(method: str) -> bool:
 
 
 def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = None,
-                     level: Optional[float] = None, fps: float = 30.0,
+                     level: Optional[float] = None, fps: Optional[float] = None,
                      estimator: Optional[MotionEstimator] = None, crop_ratio: float = 0.1,
                      window: int = 20, damping: float = 0.9,
-                     lag_motion: str = DEFAULT_LAG_MOTION, still_camera: str = "auto") -> StabilizerModule:
+                     lag_motion: str = DEFAULT_LAG_MOTION, still_camera: str = "auto",
+                     cutoff_hz: Optional[float] = None, window_s: Optional[float] = None,
+                     train_estimator: bool = False) -> StabilizerModule:
     """Build a named stabiliser.
 
     Args:
@@ -50,7 +53,9 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         filter_name: path filter of the ``*-filter`` methods (default Butterworth, as Tables 7.2 / 7.3,
             except for the default method).
         level: the filter's thesis level (cut-off in centi-hertz, sigma in frames, Kalman R/Q ratio...).
-        fps: the video's frame rate (the frequency cut-offs depend on it).
+        fps: the video's frame rate: the ``*-filter`` systems' cut-offs are in Hz and their end extension in
+            seconds, so the module is built for one frame rate. ``None`` assumes 30 fps with a warning
+            (``UserWarning``) for those systems; the others do not depend on it.
         estimator: motion estimator; default the shipped pretrained one, full-frame as :func:`uses_full_frame`.
         crop_ratio: border crop (thesis 0.1).
         window: n of the Ch. 5 / 6 systems (thesis 20).
@@ -61,32 +66,53 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         still_camera: the ``*-filter`` systems' view lock (:class:`~stn_stab.planning.PathSmoothingPlanner`):
             ``"auto"`` (default) locks the view when the smoothed path says the camera stood still, ``"on"``
             always, ``"off"`` never. The Ch. 5/6 and MVI systems take only ``"auto"`` or ``"off"`` (no lock).
+        cutoff_hz: instead of ``level``, the filter's cut-off in Hz (Butterworth, FFT, Gaussian); see
+            :func:`~stn_stab.smoothing.units.level_from_units`.
+        window_s: instead of ``level``, the smoothing window in seconds (moving average, EWMA, Kalman time
+            constant, Gaussian sigma).
+        train_estimator: let the estimator train inside a training model
+            (:class:`~stn_stab.stabilizer.StabilizerModule`); default frozen and in eval mode.
 
     Raises:
-        ValueError: unknown method or filter, or a filter given to a method without one.
+        ValueError: unknown method or filter, a filter given to a method without one, more than one of
+            ``level`` / ``cutoff_hz`` / ``window_s``, or a unit the filter does not take.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    strengths = [v for v in (level, cutoff_hz, window_s) if v is not None]
+    if len(strengths) > 1:
+        raise ValueError("give at most one of level, cutoff_hz and window_s")
     if estimator is None:
         estimator = MotionEstimator.pretrained(full_frame=uses_full_frame(method))
     if method.endswith("-filter"):
         name = filter_name or (DEFAULT_FILTER if method == DEFAULT_METHOD else "butterworth")
         if name not in FILTERS:
             raise ValueError(f"unknown filter {name!r}; choose one of {', '.join(FILTERS)}")
-        lvl = float(level) if level is not None else default_level(method, name)
+        if fps is None:
+            warnings.warn(f"build_stabilizer: fps not given, assuming {DEFAULT_FPS:g} fps (the filter's cut-off is "
+                          "in Hz and its end extension in seconds); pass the video's frame rate", UserWarning,
+                          stacklevel=2)
+            fps = DEFAULT_FPS
+        if cutoff_hz is not None or window_s is not None:
+            lvl = level_from_units(name, fps, cutoff_hz, window_s)
+        else:
+            lvl = float(level) if level is not None else default_level(method, name)
         smoother = build_smoother(name, lvl, fps)
         model = method.split("-")[0]
         synthesis = "translate" if model == "translation" else "warp"
         planner = PathSmoothingPlanner(smoother, model, end_pad=end_pad_frames(fps), still_camera=still_camera)
-        return StabilizerModule(estimator, planner, synthesis, crop_ratio)
-    if filter_name is not None or level is not None:
+        return StabilizerModule(estimator, planner, synthesis, crop_ratio, train_estimator=train_estimator)
+    if filter_name is not None or strengths:
         raise ValueError(f"method {method!r} takes no --filter/--level (use a *-filter method)")
     if still_camera == "on":
         raise ValueError(f"method {method!r} cannot lock the view (--still-camera on): use a *-filter method")
     if method.startswith("homography-ma"):
         planner = LagAveragePlanner(window, "mean", method.endswith("dual"), "homography")
-        return StabilizerModule(estimator, planner, "warp", crop_ratio, clamp_scale=True, lag_motion=lag_motion)
+        return StabilizerModule(estimator, planner, "warp", crop_ratio, clamp_scale=True, lag_motion=lag_motion,
+                                train_estimator=train_estimator)
     if method.startswith("translation-ewma"):
         planner = LagAveragePlanner(window, "ewma", method.endswith("dual"), "translation")
-        return StabilizerModule(estimator, planner, "translate", crop_ratio, lag_motion=lag_motion)
-    return StabilizerModule(estimator, MotionIntegrationPlanner(damping, "translation"), "translate", crop_ratio)
+        return StabilizerModule(estimator, planner, "translate", crop_ratio, lag_motion=lag_motion,
+                                train_estimator=train_estimator)
+    return StabilizerModule(estimator, MotionIntegrationPlanner(damping, "translation"), "translate", crop_ratio,
+                            train_estimator=train_estimator)

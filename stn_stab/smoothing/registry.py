@@ -11,7 +11,7 @@ from stn_stab.smoothing.fft import FFTLowPass
 from stn_stab.smoothing.gaussian import Gaussian
 from stn_stab.smoothing.kalman import Kalman
 from stn_stab.smoothing.moving_average import DualMovingAverage, MovingAverage
-from stn_stab.smoothing.units import DEFAULT_FPS
+from stn_stab.smoothing.units import DEFAULT_FPS, hz_to_level, level_to_hz, usable_cutoff_hz
 
 SMOOTHER_NAMES: Tuple[str, ...] = (
     "moving_average",
@@ -42,20 +42,26 @@ def build_smoother(name: str, level: float, fps: float = DEFAULT_FPS) -> nn.Modu
     Args:
         name: one of :data:`SMOOTHER_NAMES`.
         level: the filter's level, as above.
-        fps: frame rate of the trajectory (used by the frequency cut-offs).
+        fps: frame rate of the trajectory (used by the frequency cut-offs). A Butterworth or FFT cut-off too
+            high for it is lowered with a warning (:func:`~stn_stab.smoothing.units.usable_cutoff_hz`), so
+            the thesis levels work at any frame rate, down to 1 fps.
 
     Returns:
         The configured module, mapping ``(B, T, P)`` to ``(B, T, P)``.
 
     Raises:
-        ValueError: for an unknown name or an invalid level (e.g. a fractional window, a cut-off at or
-            above ``fps / 2``).
+        ValueError: for an unknown name or an invalid level (e.g. a fractional window, a cut-off <= 0).
 
     Example:
         >>> build_smoother("butterworth", 60)
         Butterworth(order=2, cutoff=60.0 (0.6 Hz), fps=30.0, zero_phase=True)
     """
     level = float(level)
+    if name in ("butterworth", "fft"):
+        cutoff_hz = level_to_hz(level)
+        usable = usable_cutoff_hz(cutoff_hz, fps)
+        if usable != cutoff_hz:
+            level = hz_to_level(usable)
     if name == "moving_average":
         return MovingAverage(check_integer_level(level, "window"), causal=True)
     if name == "dual_moving_average":

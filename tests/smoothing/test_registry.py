@@ -56,7 +56,30 @@ class TestBuildSmoother:
             build_smoother("moving_average", 2.5)
         with pytest.raises(ValueError, match="whole number"):
             build_smoother("dual_ewma", 7.5)
-        with pytest.raises(ValueError, match="Nyquist"):
-            build_smoother("butterworth", 1500)
+        with pytest.raises(ValueError, match="cut-off"):
+            build_smoother("butterworth", 0)
         with pytest.raises(ValueError, match="span"):
             build_smoother("ewma", 0.5)
+
+
+class TestLowFrameRates:
+    @pytest.mark.parametrize("name", ["butterworth", "fft"])
+    @pytest.mark.parametrize("fps", [1.0, 1.2])
+    def test_cutoff_above_nyquist_is_lowered_with_a_warning(self, name, fps):
+        # issue: the default Butterworth 60 (0.6 Hz) was refused under 1.2 fps
+        with pytest.warns(UserWarning, match="too high for"):
+            module = build_smoother(name, 60, fps=fps)
+        assert module.cutoff_hz == pytest.approx(0.8 * fps / 2)
+        path = random_path(1, 40, 2)
+        assert torch.isfinite(module(path)).all()
+
+    def test_usable_cutoff_is_kept(self, recwarn):
+        assert build_smoother("butterworth", 60, fps=24.0).cutoff_hz == pytest.approx(0.6)
+        assert build_smoother("fft", 100, fps=240.0).cutoff_hz == pytest.approx(1.0)
+        assert not [w for w in recwarn if issubclass(w.category, UserWarning)]
+        with pytest.warns(UserWarning, match="too high"):
+            assert build_smoother("butterworth", 1500, fps=30.0).cutoff_hz == pytest.approx(12.0)
+
+    def test_module_still_refuses_with_what_works(self):
+        with pytest.raises(ValueError, match=r"below 0.5 Hz \(a level below 50"):
+            Butterworth(cutoff=60, fps=1.0)
