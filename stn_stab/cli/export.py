@@ -7,24 +7,26 @@ The file holds the whole graph (localisation net, planner, smoother, synthesis) 
 - ``.pt2`` (``torch.export``): ``torch.export.load("stabilizer.pt2").module()(video)``. The program is
   specialised to the clip shape given at export (``--frames``, ``--size``): the planners loop over frames in
   Python, so ``T``, ``H`` and ``W`` become constants of the graph. Feed it windows of that shape.
+- ``.onnx``: the same graph for onnxruntime (needs ``pip install "stn_stab[onnx]"``), the same shape rule.
+
+The export functions live in :mod:`stn_stab.export`; this module parses the command line.
 """
 
 import argparse
-import os
 import sys
 from typing import List, Optional, Tuple
 
 import torch
 
-from stn_stab.motion.estimator import MotionEstimator
+from stn_stab import export as library_export
 from stn_stab.stabilizer import StabilizerModule
 from stn_stab.system_names import DEFAULT_KEYFRAME_INTERVAL, DEFAULT_LAG_MOTION, LAG_MOTIONS
-from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer, uses_full_frame
+from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", required=True,
-                        help="output file: .pt for TorchScript, .pt2 for a torch.export program")
+                        help="output file: .pt for TorchScript, .pt2 for a torch.export program, .onnx for ONNX")
     parser.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS))
     parser.add_argument("--filter", dest="filter_name", default=None, choices=FILTERS)
     parser.add_argument("--level", type=float, default=None)
@@ -38,8 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"as for `stabilize` ({DEFAULT_KEYFRAME_INTERVAL})")
     parser.add_argument("--still-camera", default="auto", choices=["auto", "on", "off"],
                         help="*-filter methods: the view lock, as `stabilize --still-camera` (auto)")
-    parser.add_argument("--frames", type=int, default=60, help=".pt2 only: clip length T it accepts (60)")
-    parser.add_argument("--size", default="640x360", help=".pt2 only: frame size WxH it accepts (640x360)")
+    parser.add_argument("--frames", type=int, default=60, help=".pt2/.onnx only: clip length T it accepts (60)")
+    parser.add_argument("--size", default="640x360", help=".pt2/.onnx only: frame size WxH it accepts (640x360)")
 
 
 def export_scripted(path: str, method: str = DEFAULT_METHOD, filter_name: Optional[str] = None,
@@ -51,11 +53,7 @@ def export_scripted(path: str, method: str = DEFAULT_METHOD, filter_name: Option
     """Script the named stabiliser and save it to ``path`` (atomically). Returns the scripted module."""
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
                     keyframe_interval, still_camera)
-    scripted = torch.jit.script(module)
-    tmp = path + ".tmp"
-    scripted.save(tmp)
-    os.replace(tmp, path)
-    return scripted
+    return library_export.export_torchscript(module, path)
 
 
 def export_program(path: str, num_frames: int, height: int, width: int, method: str = DEFAULT_METHOD,
@@ -69,32 +67,37 @@ def export_program(path: str, num_frames: int, height: int, width: int, method: 
     Returns:
         The exported program; ``program.module()(video)`` runs it.
     """
-    if num_frames < 2:
-        raise ValueError(f"--frames must be >= 2, got {num_frames}")
-    if height < 2 or width < 2:
-        raise ValueError(f"--size must be at least 2x2, got {width}x{height}")
+    _check_shape(num_frames, height, width)
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
                     keyframe_interval, still_camera)
-    example = torch.rand(num_frames, 3, height, width, generator=torch.Generator().manual_seed(0))
-    with torch.no_grad():
-        program = torch.export.export(module, (example,), strict=False)
-    tmp = path + ".tmp"
-    torch.export.save(program, tmp)
-    os.replace(tmp, path)
-    return program
+    return library_export.export_program(module, path, (num_frames, height, width))
+
+
+def export_onnx(path: str, num_frames: int, height: int, width: int, method: str = DEFAULT_METHOD,
+                filter_name: Optional[str] = None, level: Optional[float] = None, fps: float = 30.0,
+                crop_ratio: float = 0.1, refine_iterations: int = 0,
+                weights: Optional[str] = None, lag_motion: str = DEFAULT_LAG_MOTION,
+                keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL, still_camera: str = "auto") -> None:
+    """The named stabiliser as an ONNX graph for clips ``(num_frames, 3, height, width)``, saved to ``path``."""
+    _check_shape(num_frames, height, width)
+    module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
+                    keyframe_interval, still_camera)
+    library_export.export_onnx(module, path, (num_frames, height, width))
+
+
+def _check_shape(num_frames: int, height: int, width: int) -> None:
+    if num_frames < 2:
+        raise ValueError(f"--frames must be >= 2, got {num_frames}")
+    if height < 16 or width < 16:
+        raise ValueError(f"--size must be at least 16x16, got {width}x{height}")
 
 
 def _build(path: str, method: str, filter_name: Optional[str], level: Optional[float], fps: float,
            crop_ratio: float, refine_iterations: int, weights: Optional[str], lag_motion: str,
            keyframe_interval: int, still_camera: str) -> StabilizerModule:
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):  # before the weights are loaded and the graph compiled
-        raise FileNotFoundError(f"output folder does not exist: {folder}")
-    estimator = MotionEstimator.pretrained(refine_iterations=refine_iterations, weights=weights,
-                                           full_frame=uses_full_frame(method), keyframe_interval=keyframe_interval)
-    module = build_stabilizer(method, filter_name, level, fps=fps, estimator=estimator, crop_ratio=crop_ratio,
-                              lag_motion=lag_motion, still_camera=still_camera)
-    return module.eval()
+    library_export._check_folder(path)  # before the weights are loaded and the graph compiled
+    return library_export.build_for_export(fps, method, filter_name, level, crop_ratio, refine_iterations, weights,
+                                           lag_motion, keyframe_interval, still_camera)
 
 
 def parse_size(text: str) -> Tuple[int, int]:
@@ -114,10 +117,15 @@ def run(args: argparse.Namespace) -> int:
             export_program(args.output, args.frames, height, width, *options)
             print(f"{args.output}: torch.export program ({args.method}) for ({args.frames}, 3, {height}, {width}) "
                   "clips; load with torch.export.load(...).module()")
+        elif args.output.lower().endswith(".onnx"):
+            height, width = parse_size(args.size)
+            export_onnx(args.output, args.frames, height, width, *options)
+            print(f"{args.output}: ONNX graph ({args.method}) for ({args.frames}, 3, {height}, {width}) clips; "
+                  "run with onnxruntime.InferenceSession")
         else:
             export_scripted(args.output, *options)
             print(f"{args.output}: TorchScript stabiliser ({args.method}); load with torch.jit.load")
-    except (ValueError, FileNotFoundError, OSError) as err:
+    except (ValueError, FileNotFoundError, OSError, ImportError) as err:
         print(f"stn-stab: error: {err}", file=sys.stderr)
         return 2
     return 0
