@@ -1,5 +1,5 @@
 # Train the STN localisation network on the built-in procedural images, on CPU, offline.
-# python -m stn_stab.fit --config configs/fit.yaml
+# python -m stn_stab.fit --config configs/fit.yaml    (or: python -m stn_stab.train fit|validate|test --config ...)
 # For DDP change only trainer.strategy / devices / num_nodes, e.g. strategy: ddp, devices: 2.
 seed_everything: 0
 trainer:
@@ -27,9 +27,17 @@ trainer:
     - class_path: callbacks.alignment_preview.AlignmentPreview
       init_args:
         num_pairs: 6
+    # the package's weights format, written to the logger's version dir (runs/fit/alignment/version_N/stn_default.pt)
     - class_path: callbacks.export_weights.ExportWeights
+    # resumable checkpoints (version_N/checkpoints/): every 500 steps and last.ckpt at the end;
+    # resume with `python -m stn_stab.train fit --config configs/fit.yaml --ckpt_path .../last.ckpt`
+    - class_path: callbacks.checkpoint.StepCheckpoint
       init_args:
-        path: runs/fit/stn_default.pt
+        every_n_train_steps: 500
+        save_top_k: -1
+        save_last: true
+        filename: "step{step:07d}"
+        auto_insert_metric_name: false
 model:
   net:
     class_path: stn_stab.motion.localization.LocalizationNet

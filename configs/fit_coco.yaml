@@ -26,9 +26,14 @@ trainer:
     - class_path: callbacks.alignment_preview.AlignmentPreview
       init_args:
         num_pairs: 6
-    - class_path: callbacks.export_weights.ExportWeights
+    - class_path: callbacks.export_weights.ExportWeights     # <log_dir>/stn_default.pt
+    - class_path: callbacks.checkpoint.StepCheckpoint
       init_args:
-        path: runs/fit_coco/stn_coco.pt
+        every_n_train_steps: 500
+        save_top_k: -1
+        save_last: true
+        filename: "step{step:07d}"
+        auto_insert_metric_name: false
 model:
   net:
     class_path: stn_stab.motion.localization.LocalizationNet

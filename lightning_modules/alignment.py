@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Dict, Tuple
+from typing import Any, Dict, Tuple
 
 import lightning as L
 import torch
@@ -12,6 +12,7 @@ from torch import Tensor
 from torchmetrics import MeanMetric, MeanSquaredError
 
 from stn_stab.geometry import homography_to_params, image_corners, normalized_to_pixel, transform_points
+from stn_stab.motion.checkpoint import CKPT_CONFIG_KEY, FORMAT, localization_config
 from stn_stab.motion.localization import NET_HEIGHT, NET_WIDTH, LocalizationNet
 
 
@@ -47,6 +48,8 @@ class AlignmentModule(L.LightningModule):
         self.val_pr1_sq = MeanMetric()
         self.val_corner = MeanMetric()
         self.train_corner = MeanMetric()
+        self.test_corner = MeanMetric()
+        self.test_mse3 = MeanSquaredError()
 
     def forward(self, ref: Tensor, cur: Tensor) -> Tensor:
         """``ref_homo_cur_norm`` ``(B, 3, 3)`` for image pairs ``(B, 3, H, W)``."""
@@ -86,6 +89,19 @@ class AlignmentModule(L.LightningModule):
         }
         self.log_dict(metrics)
         self.log("val/corner_px", self.val_corner, prog_bar=True)
+
+    def test_step(self, batch: Tuple[Tensor, Tensor, Tensor], batch_idx: int) -> None:
+        loss, raw, true_homo = self._loss(batch)
+        pred_homo = self.net.to_homography(raw)
+        self.test_mse3(homography_to_params(pred_homo), homography_to_params(true_homo))
+        self.test_corner(corner_error_px(pred_homo, true_homo))
+        self.log("test/loss", loss)
+        self.log_dict({"test/mse3": self.test_mse3, "test/corner_px": self.test_corner})
+
+    def on_save_checkpoint(self, checkpoint: Dict[str, Any]) -> None:
+        # the network is injected (not a hyper-parameter): record its layout so that
+        # MotionEstimator.pretrained(weights="....ckpt") can rebuild it without the training config
+        checkpoint[CKPT_CONFIG_KEY] = {"format": FORMAT, "config": localization_config(self.net)}
 
     def configure_optimizers(self):
         optimizer = torch.optim.AdamW(self.net.parameters(), lr=self.hparams.lr,

@@ -6,9 +6,40 @@ import functools
 from typing import Optional
 
 import lightning as L
+import torch
+from torch import Tensor
 from torch.utils.data import DataLoader
+from tqdm import tqdm
 
 from stn_stab.data.random_warp_pairs import ImageFolderSource, JitterRange, ProceduralSource, RandomWarpPairs
+
+
+class ProgressProceduralSource(ProceduralSource):
+    """:class:`ProceduralSource` that shows a progress bar while it makes its pool (2000 images take minutes on
+    a CPU); the same images, drawn in the same order from the same generator.
+
+    Args:
+        progress: show the bar (on stderr; ``None``: only where stderr is a terminal, else a line every 10 %).
+    """
+
+    def __init__(self, num_images: int = 2000, height: int = 192, width: int = 256, seed: int = 0,
+                 progress: Optional[bool] = True) -> None:
+        super().__init__(num_images, height, width, seed)
+        self.progress = progress
+
+    def _build(self) -> Tensor:
+        from stn_stab.data.procedural import random_image
+
+        gen = torch.Generator().manual_seed(self.seed)
+        pool = torch.empty(self.num_images, 3, self.height, self.width, dtype=torch.uint8)
+        bar = tqdm(total=self.num_images, desc="procedural images", unit="img", disable=self.progress is False,
+                   mininterval=1.0, miniters=max(1, self.num_images // 10))
+        with bar:
+            for i in range(self.num_images):
+                image = random_image(self.height, self.width, gen, augment_prob=0.0)
+                pool[i] = (image * 255).round().clamp(0, 255).to(torch.uint8)
+                bar.update(1)
+        return pool
 
 
 class AlignmentDataModule(L.LightningDataModule):
@@ -27,12 +58,16 @@ class AlignmentDataModule(L.LightningDataModule):
         batch_size: pairs per batch.
         num_workers: data-loader worker processes.
         seed: base seed of the pools and the pairs.
+        progress: a progress bar while the procedural pool is made (stderr, rank 0 only).
+
+    The ``test`` stage uses the validation pairs.
     """
 
     def __init__(self, image_dir: Optional[str] = None, val_image_dir: Optional[str] = None,
                  num_procedural_images: int = 2000, procedural_height: int = 192,
                  train_length: int = 20000, val_length: int = 512, jitter: Optional[JitterRange] = None,
-                 photometric: bool = True, batch_size: int = 64, num_workers: int = 1, seed: int = 0) -> None:
+                 photometric: bool = True, batch_size: int = 64, num_workers: int = 1, seed: int = 0,
+                 progress: bool = True) -> None:
         super().__init__()
         self.save_hyperparameters()
         self.jitter = jitter if jitter is not None else JitterRange()
@@ -41,7 +76,9 @@ class AlignmentDataModule(L.LightningDataModule):
 
     def _procedural(self, num_images: int, seed: int) -> ProceduralSource:
         h = self.hparams.procedural_height
-        return ProceduralSource(num_images, h, h * 4 // 3, seed=seed)
+        rank_zero = self.trainer is None or self.trainer.is_global_zero
+        return ProgressProceduralSource(num_images, h, h * 4 // 3, seed=seed,
+                                        progress=bool(self.hparams.progress) and rank_zero)
 
     def setup(self, stage: Optional[str] = None) -> None:
         hp = self.hparams
@@ -51,7 +88,7 @@ class AlignmentDataModule(L.LightningDataModule):
 
             # grey views: colour changes are irrelevant
             photometric = functools.partial(photometric_augment, p_color=0.0)
-        if self.train_set is None:
+        if self.train_set is None and stage in (None, "fit"):
             train_source = ImageFolderSource(hp.image_dir) if hp.image_dir else \
                 self._procedural(hp.num_procedural_images, hp.seed)
             train_source[0]  # build a procedural pool once, before workers fork
@@ -69,3 +106,6 @@ class AlignmentDataModule(L.LightningDataModule):
 
     def val_dataloader(self) -> DataLoader:
         return DataLoader(self.val_set, batch_size=self.hparams.batch_size, num_workers=0)
+
+    def test_dataloader(self) -> DataLoader:
+        return self.val_dataloader()

@@ -108,7 +108,10 @@ class MotionEstimator(nn.Module):
     def pretrained(cls, refine_iterations: int = 0, batch_size: int = 16, weights: Optional[str] = None,
                    lk_iterations: int = 1, lk_coarse_iterations: int = 3,
                    full_frame: bool = False, keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL) -> "MotionEstimator":
-        """The estimator with the weights shipped inside the package (no download), keyframe-anchored by default."""
+        """The estimator with the weights shipped inside the package (no download), keyframe-anchored by default.
+
+        ``weights``: another weights file instead, as :func:`~stn_stab.motion.checkpoint.load_localization` reads
+        (an exported ``.pt`` or a Lightning training ``.ckpt``)."""
         return cls(load_localization(weights), refine_iterations, batch_size, lk_iterations, lk_coarse_iterations,
                    full_frame, keyframe_interval)
 
