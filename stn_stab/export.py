@@ -183,8 +183,11 @@ def _save_atomic(path: str, save) -> None:
     stem, ext = os.path.splitext(os.path.basename(path))
     fd, tmp = tempfile.mkstemp(prefix=f".{stem}.tmp-", suffix=ext, dir=folder)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
     try:
         save(tmp)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; the file gets the mode a plain open() gives
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

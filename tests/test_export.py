@@ -83,6 +83,9 @@ class TestExportProgram:
         # 4 bytes per input value
         assert os.path.getsize(program_file) < 16e6
         assert not [f for f in os.listdir(os.path.dirname(program_file)) if ".tmp" in f]
+        umask = os.umask(0)
+        os.umask(umask)
+        assert os.stat(program_file).st_mode & 0o777 == 0o666 & ~umask
 
     def test_matches_eager(self, program_file, module):
         video = example_video(*SHAPE) * 0.5 + 0.25
