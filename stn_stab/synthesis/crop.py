@@ -44,6 +44,23 @@ def crop_size(height: int, width: int, ratio: float = 0.1, even: bool = True) ->
     return out_height, out_width
 
 
+def crop_box(height: int, width: int, ratio: float = 0.1, even: bool = True) -> Tuple[int, int, int, int]:
+    """``(top, left, out_height, out_width)`` of the window :func:`border_crop` keeps, in pixels of the frame.
+
+    The window's pixel centres span ``[left, left + out_width - 1] x [top, top + out_height - 1]``; with
+    ``even=True`` the right / bottom margin is one pixel wider than the left / top one when the size was odd.
+
+    Raises:
+        ValueError: as :func:`crop_size`.
+    """
+    _check_ratio(ratio)
+    if height <= 0 or width <= 0:
+        raise ValueError(f"height and width must be positive, got {height} x {width}")
+    top, out_height = _crop_window(height, ratio, even)
+    left, out_width = _crop_window(width, ratio, even)
+    return top, left, out_height, out_width
+
+
 def border_crop(frames: Tensor, ratio: float = 0.1, even: bool = True) -> Tensor:
     """Crop ``ratio`` of the width and of the height in total, half from each side.
 

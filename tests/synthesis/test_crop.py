@@ -2,7 +2,9 @@ import numpy as np
 import pytest
 import torch
 
+from stn_stab.stabilizer import crop_offset
 from stn_stab.synthesis import BorderCrop, border_crop, crop_size
+from stn_stab.synthesis.crop import crop_box
 
 
 def reference_window(size: int, permille: int, even: bool):
@@ -133,3 +135,23 @@ class TestBorderCrop:
         scripted = torch.jit.script(module)
         assert torch.equal(scripted(frames), module(frames))
         assert torch.equal(scripted(frames[0]), module(frames[0]))
+
+
+class TestCropBox:
+    @pytest.mark.parametrize("ratio", [0.0, 0.1, 0.15, 0.2, 0.5])
+    @pytest.mark.parametrize("size", [(48, 64), (37, 53), (720, 1280), (324, 576)])
+    def test_matches_border_crop(self, ratio, size):
+        height, width = size
+        top, left, out_h, out_w = crop_box(height, width, ratio)
+        assert (top, left, out_h, out_w) == crop_offset(height, width, ratio)
+        rows = torch.arange(height)[:, None].expand(height, width)
+        cols = torch.arange(width)[None, :].expand(height, width)
+        cropped_rows, cropped_cols = border_crop(rows, ratio), border_crop(cols, ratio)
+        assert cropped_rows[0, 0].item() == top and cropped_cols[0, 0].item() == left
+        assert cropped_rows.shape == (out_h, out_w)
+
+    def test_errors(self):
+        with pytest.raises(ValueError, match="ratio"):
+            crop_box(10, 10, 1.0)
+        with pytest.raises(ValueError, match="positive"):
+            crop_box(0, 10, 0.1)
