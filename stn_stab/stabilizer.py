@@ -62,6 +62,10 @@ class StabilizerModule(nn.Module):
             raise ValueError(f"lag_motion must be one of {LAG_MOTIONS}, got {lag_motion!r}")
         if not 0.0 <= crop_ratio < 1.0:
             raise ValueError(f"crop_ratio must be in [0, 1), got {crop_ratio}")
+        # planners that keep the frames inside the crop window (the L1 planner) must plan for this window
+        planned_crop = getattr(planner, "crop_ratio", None)
+        if planned_crop is not None and float(planned_crop) != float(crop_ratio):
+            raise ValueError(f"the planner plans for crop_ratio {planned_crop}, the module crops {crop_ratio}")
         self.estimator = estimator
         self.planner = planner
         self.synthesis = synthesis

@@ -15,7 +15,11 @@ METHODS: Dict[str, str] = {
     "translation-filter": "Ch. 7: low-pass the accumulated x/y translation, integer shift",
     "similarity-filter": "Ch. 7 filters on a similarity path (scale, rotation, x, y): no shear, warp",
     "translation-mvi": "Eq. 2.2 motion-vector integration with damping, integer shift",
+    "translation-l1": "L1-optimal x/y path inside the crop budget (Grundmann et al. 2011), integer shift",
+    "similarity-l1": "L1-optimal similarity path inside the crop budget (Grundmann et al. 2011), warp",
 }
+#: the L1-optimal systems (stn_stab.planning.l1_optimal): offline, eager only (not scriptable or exportable)
+L1_METHODS: List[str] = ["translation-l1", "similarity-l1"]
 FILTERS: List[str] = ["butterworth", "gaussian", "kalman", "fft", "moving_average", "ewma"]
 #: the system the CLI uses when no --method is given (chosen by measurement: docs/benchmarks.md)
 DEFAULT_METHOD = "homography-filter"

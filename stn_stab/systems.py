@@ -4,11 +4,12 @@ from typing import Optional
 
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathSmoothingPlanner
+from stn_stab.planning.l1_optimal import L1OptimalPlanner
 from stn_stab.planning.path_smoothing import end_pad_frames
 from stn_stab.smoothing import build_smoother
 from stn_stab.smoothing.units import TABLE_7_2_HOMOGRAPHY, TABLE_7_3_TRANSLATION
 from stn_stab.stabilizer import StabilizerModule
-from stn_stab.system_names import DEFAULT_LAG_MOTION, DEFAULT_METHOD, FILTERS, METHODS
+from stn_stab.system_names import DEFAULT_LAG_MOTION, DEFAULT_METHOD, FILTERS, L1_METHODS, METHODS
 
 __all__ = ["DEFAULT_LAG_MOTION", "DEFAULT_METHOD", "FILTERS", "METHODS", "build_stabilizer", "default_level",
            "uses_full_frame"]
@@ -60,7 +61,11 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
             :class:`~stn_stab.stabilizer.StabilizerModule`). The other systems use lag 1 only.
         still_camera: the ``*-filter`` systems' view lock (:class:`~stn_stab.planning.PathSmoothingPlanner`):
             ``"auto"`` (default) locks the view when the smoothed path says the camera stood still, ``"on"``
-            always, ``"off"`` never. The Ch. 5/6 and MVI systems take only ``"auto"`` or ``"off"`` (no lock).
+            always, ``"off"`` never. The Ch. 5/6, MVI and ``*-l1`` systems take only ``"auto"`` or ``"off"``
+            (no lock; the L1 path is constant wherever the crop budget allows one).
+
+    The ``*-l1`` systems (:class:`~stn_stab.planning.l1_optimal.L1OptimalPlanner`, with this ``crop_ratio``) plan
+    outside the autograd graph and cannot be scripted or exported.
 
     Raises:
         ValueError: unknown method or filter, or a filter given to a method without one.
@@ -69,6 +74,14 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if estimator is None:
         estimator = MotionEstimator.pretrained(full_frame=uses_full_frame(method))
+    if method in L1_METHODS:
+        if filter_name is not None or level is not None:
+            raise ValueError(f"method {method!r} takes no --filter/--level (use a *-filter method)")
+        if still_camera == "on":
+            raise ValueError(f"method {method!r} cannot lock the view (--still-camera on): use a *-filter method")
+        model = method.split("-")[0]
+        planner_l1 = L1OptimalPlanner(model, crop_ratio=crop_ratio)
+        return StabilizerModule(estimator, planner_l1, "translate" if model == "translation" else "warp", crop_ratio)
     if method.endswith("-filter"):
         name = filter_name or (DEFAULT_FILTER if method == DEFAULT_METHOD else "butterworth")
         if name not in FILTERS:

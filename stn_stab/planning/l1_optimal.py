@@ -54,8 +54,6 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
-from scipy import sparse
-from scipy.optimize import linprog
 from torch import Tensor, nn
 
 from stn_stab.planning.camera_path import accumulate_path, path_from_homographies
@@ -259,6 +257,10 @@ class _Programme:
         self.values.append(values)
 
     def solve(self, time_limit: Optional[float]) -> Optional[np.ndarray]:
+        # imported here: scipy.optimize takes a second or more to import, and only the L1 systems need it
+        from scipy import sparse
+        from scipy.optimize import linprog
+
         matrix = sparse.csr_matrix(
             (np.concatenate(self.values), (np.concatenate(self.row_index), np.concatenate(self.col_index))),
             shape=(self.num_rows, self.num_vars))

@@ -250,3 +250,32 @@ class TestL1OptimalPlanner:
             L1OptimalPlanner(on_failure="ignore")
         with pytest.raises(ValueError, match="max_zoom"):
             L1OptimalPlanner(max_zoom=-0.1)
+
+
+class TestL1Systems:
+    @pytest.mark.parametrize("method,model,synthesis", [("translation-l1", "translation", "translate"),
+                                                        ("similarity-l1", "similarity", "warp")])
+    def test_build(self, method, model, synthesis):
+        from stn_stab.systems import METHODS, build_stabilizer
+
+        module = build_stabilizer(method, estimator=nn.Identity(), crop_ratio=0.15)
+        assert method in METHODS and isinstance(module.planner, L1OptimalPlanner)
+        assert module.planner.model == model and module.synthesis == synthesis
+        assert module.planner.crop_ratio == module.crop_ratio == 0.15
+
+    def test_errors(self):
+        from stn_stab.systems import build_stabilizer
+
+        with pytest.raises(ValueError, match="takes no"):
+            build_stabilizer("similarity-l1", "gaussian", estimator=nn.Identity())
+        with pytest.raises(ValueError, match="cannot lock"):
+            build_stabilizer("translation-l1", estimator=nn.Identity(), still_camera="on")
+        with pytest.raises(ValueError, match="plans for crop_ratio"):
+            StabilizerModule(nn.Identity(), L1OptimalPlanner(crop_ratio=0.2), "warp", 0.1)
+
+    def test_export_refuses_clearly(self, tmp_path, capsys):
+        from stn_stab.cli.export import main
+
+        assert main(["-o", str(tmp_path / "l1.pt"), "--method", "similarity-l1"]) == 2
+        assert "cannot be scripted" in capsys.readouterr().err
+        assert not (tmp_path / "l1.pt").exists()
