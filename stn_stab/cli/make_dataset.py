@@ -21,6 +21,7 @@ from stn_stab.cli._command import (
     run_reporting_errors,
 )
 from stn_stab.data.dataset import PROCEDURAL_PATTERN, DatasetError, DatasetVideo, make_dataset
+from stn_stab.data.shake_profiles import SHAKE_PROFILES
 from stn_stab.io.errors import VideoError
 
 
@@ -51,6 +52,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=90, help="frames per procedural clip (90)")
     parser.add_argument("--size", type=_size, default=(320, 240), metavar="WxH",
                         help="procedural frame size (320x240)")
+    parser.add_argument("--shake", default="thesis", choices=SHAKE_PROFILES, metavar="PROFILE",
+                        help=f"shake profile: {', '.join(SHAKE_PROFILES)} (thesis: Algorithm 1 with the --max-* "
+                             "ranges, --ewma-alpha and --pool; the others have their own parameters, "
+                             "docs/dataset.md)")
     parser.add_argument("--pool", default=None, metavar="FILE",
                         help="bank of measured shake matrices (.json, .npy, .csv, .txt) to pick from, as the "
                              "thesis did with DeepStab's pairs; overrides the --max-* ranges")
@@ -117,6 +122,7 @@ def build(args: argparse.Namespace) -> List[DatasetVideo]:
         pool_size=args.pool_size, max_angle_deg=args.max_angle, max_shift_frac=args.max_shift,
         max_log_scale=args.max_scale, ewma_alpha=args.ewma_alpha, crop_ratio=args.crop, crf=args.crf,
         preset=args.preset, max_frames=args.max_frames, batch_size=args.batch_size, progress=not args.quiet,
+        shake_profile=getattr(args, "shake", "thesis"),
     )
 
 

@@ -46,6 +46,7 @@ from tqdm import tqdm
 from stn_stab.data.jitter import random_shake_path, shake_to_homography
 from stn_stab.data.procedural import render_scene_video_stream
 from stn_stab.data.shake_pool import ShakePool, load_shake_pool
+from stn_stab.data.shake_profiles import PROFILE_PARAMETERS, SHAKE_PROFILES, profile_shake
 from stn_stab.data.synthetic_video import _to_cropped, crop_window, shake_frames
 from stn_stab.io.atomic import write_json_atomically
 from stn_stab.io.probe import probe_video
@@ -458,6 +459,8 @@ class _Plan(NamedTuple):
     shake: Tensor  # (T, 4) float64
     crop_ratio: float
     min_crop_ratio: float
+    intended: Optional[Tensor] = None  # (T, 4) float64 intended camera motion in the GT (the pan profile)
+    profile_details: Optional[dict] = None  # what the shake profile drew for this video
 
 
 def _usable_fps(fps: Optional[Fraction]) -> Fraction:
@@ -507,14 +510,30 @@ def _check_out_dir(out_dir: str) -> None:
 
 
 def _draw_shake(num_frames: int, index: int, seed: int, shake_pool: Optional[Tensor], max_angle_deg: float,
-                max_shift_frac: float, max_log_scale: float, ewma_alpha: float) -> Tensor:
-    return random_shake_path(num_frames, derive_generator(seed, index, 0), max_angle_deg, max_shift_frac,
-                             max_log_scale, ewma_alpha, shake_pool, dtype=torch.float64)
+                max_shift_frac: float, max_log_scale: float, ewma_alpha: float, profile: str = "thesis",
+                fps: float = 30.0) -> Tuple[Tensor, Optional[Tensor], dict]:
+    """``(shake, intended or None, details)`` of one video: Algorithm 1 with the given ranges / pool for the
+    ``thesis`` profile, else :func:`~stn_stab.data.shake_profiles.profile_shake` (same random stream)."""
+    generator = derive_generator(seed, index, 0)
+    if profile == "thesis":
+        return random_shake_path(num_frames, generator, max_angle_deg, max_shift_frac, max_log_scale, ewma_alpha,
+                                 shake_pool, dtype=torch.float64), None, {}
+    drawn = profile_shake(profile, num_frames, generator, fps)
+    return drawn.shake, drawn.intended, drawn.details
+
+
+def _frame_homographies(shake: Tensor, intended: Optional[Tensor], height: int, width: int) -> Tensor:
+    """Every warp a source frame goes through: the shake's, or the intended motion's and the composite's."""
+    homographies = shake_to_homography(shake, height, width)
+    if intended is None:
+        return homographies
+    intended_homo = shake_to_homography(intended, height, width)
+    return torch.cat([intended_homo, homographies @ intended_homo], dim=0)
 
 
 def _choose_crop(plan_name: str, shake: Tensor, height: int, width: int, crop_ratio: Optional[float],
-                 margin_px: float) -> Tuple[float, float]:
-    homographies = shake_to_homography(shake, height, width)
+                 margin_px: float, intended: Optional[Tensor] = None) -> Tuple[float, float]:
+    homographies = _frame_homographies(shake, intended, height, width)
     try:
         minimum = border_free_crop_ratio(homographies, height, width, margin_px)
     except ValueError as err:
@@ -555,6 +574,11 @@ def _render(plan: _Plan, folder: str, crf: int, preset: str, batch_size: int,
         frames = _file_frames(plan.path, plan.num_frames, batch_size)
     if plan.static:
         stable_motion = torch.eye(3, dtype=torch.float64).repeat(plan.num_frames - 1, 1, 1)
+    if plan.intended is not None and stable_motion is not None:
+        # the GT is the source moved by the intended motion I: its motion is I_{t-1} G_{t-1} I_t^-1
+        intended_homo = shake_to_homography(plan.intended, plan.height, plan.width)
+        stable_motion = intended_homo[:-1] @ stable_motion @ torch.linalg.inv(intended_homo[1:])
+        stable_motion = stable_motion / stable_motion[:, 2:3, 2:3]
 
     writer_args = dict(fps=plan.fps, width=out_w, height=out_h, codec="libx264", crf=crf, preset=preset,
                        pix_fmt="yuv420p")
@@ -563,7 +587,7 @@ def _render(plan: _Plan, folder: str, crf: int, preset: str, batch_size: int,
     with _progress(plan.num_frames, desc, show) as bar, \
             VideoWriter(os.path.join(folder, GT_NAME), **writer_args) as gt_writer, \
             VideoWriter(os.path.join(folder, UNSTABLE_NAME), **writer_args) as unstable_writer:
-        for pair in shake_frames(frames, plan.shake, plan.crop_ratio):
+        for pair in shake_frames(frames, plan.shake, plan.crop_ratio, plan.intended):
             gt_writer.write(pair.ground_truth)
             unstable_writer.write(pair.unstable)
             count += pair.unstable.shape[0]
@@ -611,7 +635,8 @@ def make_dataset(out_dir: str, stable: Sequence[str] = (), categories: Optional[
                  crop_ratio: Optional[float] = None, crop_margin_px: float = DEFAULT_CROP_MARGIN_PX, crf: int = 0,
                  preset: str = "veryfast", max_frames: Optional[int] = None, batch_size: int = 8,
                  progress: bool = False,
-                 on_video: Optional[Callable[[DatasetVideo], None]] = None) -> List[DatasetVideo]:
+                 on_video: Optional[Callable[[DatasetVideo], None]] = None,
+                 shake_profile: str = "thesis") -> List[DatasetVideo]:
     """Write a stable/unstable dataset (Algorithm 1): shake every stable video with known motion.
 
     Each stable video (the files of ``stable`` in order, then ``procedural`` built-in clips) gets its own shake
@@ -653,6 +678,11 @@ def make_dataset(out_dir: str, stable: Sequence[str] = (), categories: Optional[
         batch_size: frames in memory per step.
         progress: show a tqdm bar per video on stderr.
         on_video: called with each video once it is complete.
+        shake_profile: one of :data:`~stn_stab.data.shake_profiles.SHAKE_PROFILES` (docs/dataset.md): ``"thesis"``
+            (Algorithm 1 with the ``max_*`` ranges / ``ewma_alpha`` / ``pool`` above), or a profile with its own
+            parameters (``drift``, ``walking``, ``vehicle``, ``pan``; the ``max_*`` ranges, ``ewma_alpha`` and
+            ``pool`` are then unused, and a ``pool`` is an error). ``pan``'s intended motion is in the GT too.
+            Recorded in the manifest (``settings.shake.profile``, and each video's ``shake_profile``).
 
     Returns:
         The dataset's videos, as :func:`load_dataset` reads them.
@@ -697,6 +727,10 @@ def make_dataset(out_dir: str, stable: Sequence[str] = (), categories: Optional[
     for category in file_categories:
         if not category or any(c in category for c in "\n\r\t") or category != category.strip():
             raise DatasetError(f"bad category {category!r}")
+    if shake_profile not in SHAKE_PROFILES:
+        raise DatasetError(f"unknown shake profile {shake_profile!r}; choose one of {', '.join(SHAKE_PROFILES)}")
+    if shake_profile != "thesis" and pool is not None:
+        raise DatasetError(f"a shake pool applies to the thesis profile only, not {shake_profile!r}")
     _check_out_dir(out_dir)
     shake_pool, shake_settings = _shake_settings(pool, pool_size, max_angle_deg, max_shift_frac, max_log_scale,
                                                  ewma_alpha)
@@ -709,23 +743,25 @@ def make_dataset(out_dir: str, stable: Sequence[str] = (), categories: Optional[
             raise DatasetError(f"{path}: frames too small ({info.width}x{info.height}); need at least "
                                f"{MIN_SOURCE_SIZE}x{MIN_SOURCE_SIZE}")
         num_frames = info.num_frames if max_frames is None else min(info.num_frames, max_frames)
-        shake = _draw_shake(num_frames, index, seed, shake_pool, max_angle_deg, max_shift_frac, max_log_scale,
-                            ewma_alpha)
-        chosen, minimum = _choose_crop(path, shake, info.height, info.width, crop_ratio, crop_margin_px)
+        fps = _usable_fps(info.fps_fraction)
+        shake, intended, details = _draw_shake(num_frames, index, seed, shake_pool, max_angle_deg, max_shift_frac,
+                                               max_log_scale, ewma_alpha, shake_profile, float(fps))
+        chosen, minimum = _choose_crop(path, shake, info.height, info.width, crop_ratio, crop_margin_px, intended)
         plans.append(_Plan(index, seed, file_categories[index], os.path.abspath(path), path, None,
                            bool(file_static[index]), num_frames, info.height, info.width,
-                           _usable_fps(info.fps_fraction), shake, chosen, minimum))
+                           fps, shake, chosen, minimum, intended, details))
     for k in range(procedural):
         index = len(stable) + k
         kind = PROCEDURAL_PATTERN[k % len(PROCEDURAL_PATTERN)]
         scene = _procedural_scene(kind, index, seed, procedural_frames, proc_h, proc_w)
         scene["num_objects"] = procedural_objects
         source = f"procedural:{kind}:seed={seed}:index={index}:{proc_w}x{proc_h}x{procedural_frames}"
-        shake = _draw_shake(procedural_frames, index, seed, shake_pool, max_angle_deg, max_shift_frac,
-                            max_log_scale, ewma_alpha)
-        chosen, minimum = _choose_crop(source, shake, proc_h, proc_w, crop_ratio, crop_margin_px)
+        shake, intended, details = _draw_shake(procedural_frames, index, seed, shake_pool, max_angle_deg,
+                                               max_shift_frac, max_log_scale, ewma_alpha, shake_profile, 30.0)
+        chosen, minimum = _choose_crop(source, shake, proc_h, proc_w, crop_ratio, crop_margin_px, intended)
         plans.append(_Plan(index, seed, f"procedural-{kind}", source, None, scene, kind == "static",
-                           procedural_frames, proc_h, proc_w, Fraction(30), shake, chosen, minimum))
+                           procedural_frames, proc_h, proc_w, Fraction(30), shake, chosen, minimum, intended,
+                           details))
 
     created_root = not os.path.exists(out_dir)
     os.makedirs(out_dir, exist_ok=True)
@@ -755,9 +791,11 @@ def make_dataset(out_dir: str, stable: Sequence[str] = (), categories: Optional[
             }
             if plan.scene is not None:
                 entry["scene"] = plan.scene
+            entry["shake_profile"] = {"name": shake_profile, **(plan.profile_details or {})}
             entries.append(entry)
             if on_video is not None:
                 on_video(_entry_to_video(root, entry))
+        shake_settings = _with_profile(shake_settings, shake_profile)
         manifest = _manifest(seed, shake_settings, ewma_alpha, crop_ratio, crop_margin_px, crf, preset, max_frames,
                              procedural, procedural_frames, procedural_objects, procedural_size, entries)
         write_json_atomically(os.path.join(root, MANIFEST_NAME), manifest)
@@ -768,6 +806,14 @@ def make_dataset(out_dir: str, stable: Sequence[str] = (), categories: Optional[
             shutil.rmtree(root, ignore_errors=True)
         raise
     return load_dataset(root)
+
+
+def _with_profile(shake_settings: dict, profile: str) -> dict:
+    """The manifest's shake settings with the profile: the thesis's keep the ranges / pool actually used."""
+    if profile == "thesis":
+        return {"profile": profile, **shake_settings}
+    return {"profile": profile, "source": "profile", "parameters": PROFILE_PARAMETERS[profile],
+            "description": "stn_stab.data.shake_profiles (docs/dataset.md, Shake profiles)"}
 
 
 def _entry_to_video(root: str, entry: dict) -> DatasetVideo:

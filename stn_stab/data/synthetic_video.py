@@ -13,7 +13,7 @@ content.
 any stabiliser's full-reference quality.
 """
 
-from typing import Iterable, Iterator, NamedTuple, Tuple, Union
+from typing import Iterable, Iterator, NamedTuple, Optional, Tuple, Union
 
 import torch
 from kornia.geometry.transform import warp_perspective
@@ -81,7 +81,8 @@ def _to_cropped(dst_homo_src: Tensor, top: int, left: int) -> Tensor:
     return crop_homo_full @ dst_homo_src @ full_homo_crop
 
 
-def _shake_batch(stable_frames: Tensor, shake: Tensor, crop_ratio: float) -> SyntheticPair:
+def _shake_batch(stable_frames: Tensor, shake: Tensor, crop_ratio: float,
+                 intended: Optional[Tensor] = None) -> SyntheticPair:
     _check_frames(stable_frames, "stable_frames")
     if not isinstance(shake, Tensor):
         raise TypeError(f"shake must be a torch.Tensor, got {type(shake).__name__}")
@@ -94,11 +95,21 @@ def _shake_batch(stable_frames: Tensor, shake: Tensor, crop_ratio: float) -> Syn
     top, left, out_h, out_w = crop_window(height, width, crop_ratio)
     shake = shake.to(stable_frames)
     shaky_homo_stable = shake_to_homography(shake, height, width)
-    unstable = warp_perspective(stable_frames, shaky_homo_stable, (height, width), mode="bilinear",
+    ground_truth = stable_frames
+    source_homo = shaky_homo_stable
+    if intended is not None:
+        # the intended camera motion is part of the ground truth; the shake comes on top of it
+        if intended.shape != shake.shape:
+            raise ValueError(f"intended must have the shake's shape {list(shake.shape)}, got {list(intended.shape)}")
+        intended_homo = shake_to_homography(intended.to(stable_frames), height, width)
+        ground_truth = warp_perspective(stable_frames, intended_homo, (height, width), mode="bilinear",
+                                        padding_mode="zeros", align_corners=True)
+        source_homo = shaky_homo_stable @ intended_homo
+    unstable = warp_perspective(stable_frames, source_homo, (height, width), mode="bilinear",
                                 padding_mode="zeros", align_corners=True)
     return SyntheticPair(
         unstable[..., top:top + out_h, left:left + out_w],
-        stable_frames[..., top:top + out_h, left:left + out_w],
+        ground_truth[..., top:top + out_h, left:left + out_w],
         shaky_homo_stable,
         _to_cropped(shaky_homo_stable, top, left),
         shake,
@@ -128,7 +139,8 @@ def make_unsteady_video(stable_frames: Tensor, shake: Union[Tensor, torch.Genera
     return _shake_batch(stable_frames, path, crop_ratio)
 
 
-def shake_frames(frames: Iterable[Tensor], shake: Tensor, crop_ratio: float = 0.1) -> Iterator[SyntheticPair]:
+def shake_frames(frames: Iterable[Tensor], shake: Tensor, crop_ratio: float = 0.1,
+                 intended: Optional[Tensor] = None) -> Iterator[SyntheticPair]:
     """Streaming :func:`make_unsteady_video`: shake frames as they come, so a long video need not fit in RAM.
 
     Args:
@@ -136,6 +148,10 @@ def shake_frames(frames: Iterable[Tensor], shake: Tensor, crop_ratio: float = 0.
             reader, say), of one frame size.
         shake: ``(T, 4)`` shake path with at least as many frames as the stream has.
         crop_ratio: as in :func:`make_unsteady_video`.
+        intended: optional ``(T, 4)`` intended camera motion (the ``pan`` profile of
+            :mod:`stn_stab.data.shake_profiles`), in the same units as ``shake``: the ground truth is the source
+            warped by it, the unstable frames by the shake on top (``shake_to_homography(shake) @
+            shake_to_homography(intended)``), so ``unstable = warp(ground_truth, shaky_homo_stable)`` still holds.
 
     Yields:
         One :class:`SyntheticPair` per item of ``frames``, always batched ``(B, ...)`` (B = 1 for a single
@@ -162,7 +178,8 @@ def shake_frames(frames: Iterable[Tensor], shake: Tensor, crop_ratio: float = 0.
         stop = start + item.shape[0]
         if stop > shake.shape[0]:
             raise ValueError(f"the stream has more frames ({stop}+) than the shake path ({shake.shape[0]})")
-        yield _shake_batch(item, shake[start:stop], crop_ratio)
+        part = None if intended is None else intended[start:stop]
+        yield _shake_batch(item, shake[start:stop], crop_ratio, part)
         start = stop
 
 
