@@ -10,6 +10,9 @@ With ``--quality`` it also solves the 1-minute path as one programme and reports
 objective relative to it (>= 1; how much the windows' limited look-ahead costs).
 
     PYTHONPATH=. python bench/bench_l1_planner.py [--minutes 1 10] [--repeats 1] [--quality] [--out FILE.md]
+
+``--border VIDEO...`` instead counts the frames of stabilised videos that show a black border: an edge row or
+column whose mean is below 4 / 255, or more than 8 edge pixels with every channel <= 4 / 255.
 """
 
 import argparse
@@ -96,6 +99,24 @@ def run(minutes: Sequence[float], repeats: int, quality: bool) -> List[str]:
     return lines + [""] + notes
 
 
+def black_border_frames(path: str) -> Tuple[int, List[int]]:
+    """``(frames, indices of frames with a black border)`` of a video (the rule of the module docstring)."""
+    import av
+
+    bad: List[int] = []
+    count = 0
+    with av.open(path) as container:
+        for index, frame in enumerate(container.decode(video=0)):
+            image = frame.to_ndarray(format="rgb24").astype(np.float32)
+            count += 1
+            edges = (image[0], image[-1], image[:, 0], image[:, -1])
+            darkest_line = min(float(line.mean()) for line in edges)
+            black_pixels = sum(int((line.max(axis=-1) <= 4).sum()) for line in edges)
+            if darkest_line < 4 or black_pixels > 8:
+                bad.append(index)
+    return count, bad
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, nargs="+", default=[1.0, 10.0])
@@ -103,7 +124,14 @@ def main() -> int:
     parser.add_argument("--quality", action="store_true")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1)")
     parser.add_argument("--out", default=None, help="also write the table to this markdown file")
+    parser.add_argument("--border", nargs="+", default=None, metavar="VIDEO",
+                        help="only count the frames with a black border in these videos")
     args = parser.parse_args()
+    if args.border:
+        for path in args.border:
+            count, bad = black_border_frames(path)
+            print(f"{path}: {len(bad)} of {count} frames with a black border {bad}")
+        return 0
     torch.set_num_threads(args.threads)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     header = [f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load average {load:.1f} "
