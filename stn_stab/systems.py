@@ -90,7 +90,9 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         smoother = build_smoother(name, lvl, fps)
         model = method.split("-")[0]
         synthesis = "translate" if model == "translation" else "warp"
-        planner = PathSmoothingPlanner(smoother, model, end_pad=end_pad_frames(fps), still_camera=still_camera)
+        # crop_ratio: frames whose filtered correction would show a black border are pulled back inside the crop
+        planner = PathSmoothingPlanner(smoother, model, end_pad=end_pad_frames(fps), still_camera=still_camera,
+                                       crop_ratio=crop_ratio)
         return StabilizerModule(estimator, planner, synthesis, crop_ratio)
     if filter_name is not None or level is not None:
         raise ValueError(f"method {method!r} takes no --filter/--level (use a *-filter method)")
