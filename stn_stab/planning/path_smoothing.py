@@ -323,6 +323,27 @@ class PathSmoothingPlanner(nn.Module):
             return False
         return bool(self._lock(accumulate_path(past_homo_cur[1:, 0]), height, width))
 
+    def _targets(self, past_homo_cur: Tensor, height: int, width: int) -> Tuple[Tensor, Tensor]:
+        """``(X_act, X_lpf)`` ``(T, P)``: the path and its target before the crop clamp (lock included)."""
+        first_homo_cur = accumulate_path(past_homo_cur[1:, 0])
+        path = path_from_homographies(first_homo_cur, self.model, height, width)
+        smooth_path = self._smooth(path)
+        if self.still_camera != "off":
+            # one fixed view, the mean position, where the camera stood still
+            locked = path.mean(dim=0, keepdim=True).expand_as(path)
+            smooth_path = torch.where(self._lock(first_homo_cur, height, width), locked, smooth_path)
+        return path, smooth_path
+
+    @torch.jit.export
+    def frames_kept_inside(self, past_homo_cur: Tensor, height: int, width: int) -> int:
+        """How many frames :meth:`forward` pulls back inside the crop window (0 without ``crop_ratio``)."""
+        crop_ratio = self.crop_ratio
+        if crop_ratio is None:
+            return 0
+        path, smooth_path = self._targets(past_homo_cur, height, width)
+        corrections = corrections_from_paths(path, smooth_path, self.model, height, width)
+        return int((~crop_inside(corrections, height, width, crop_ratio)).sum())
+
     def forward(self, past_homo_cur: Tensor, valid: Tensor, height: int, width: int) -> Tensor:
         """Corrections ``stable_homo_cur`` ``(T, 3, 3)``.
 
@@ -332,13 +353,7 @@ class PathSmoothingPlanner(nn.Module):
             height: frame height in pixels.
             width: frame width in pixels.
         """
-        first_homo_cur = accumulate_path(past_homo_cur[1:, 0])
-        path = path_from_homographies(first_homo_cur, self.model, height, width)
-        smooth_path = self._smooth(path)
-        if self.still_camera != "off":
-            # one fixed view, the mean position, where the camera stood still
-            locked = path.mean(dim=0, keepdim=True).expand_as(path)
-            smooth_path = torch.where(self._lock(first_homo_cur, height, width), locked, smooth_path)
+        path, smooth_path = self._targets(past_homo_cur, height, width)
         crop_ratio = self.crop_ratio
         if crop_ratio is not None:
             smooth_path = keep_inside_crop(path, smooth_path, self.model, height, width, crop_ratio)[0]

@@ -99,6 +99,11 @@ class TestKeepInsideCrop:
             warnings.simplefilter("ignore", FutureWarning)
             scripted = torch.jit.script(planner)
         torch.testing.assert_close(scripted(lagged(motion), torch.ones(30, 1, dtype=torch.bool), HEIGHT, WIDTH), out)
+        # the count of frames it pulled back: those whose unclamped correction left the window
+        expected = int((~crop_inside(free, HEIGHT, WIDTH, 0.1)).sum())
+        assert planner.frames_kept_inside(lagged(motion), HEIGHT, WIDTH) == expected > 0
+        assert scripted.frames_kept_inside(lagged(motion), HEIGHT, WIDTH) == expected
+        assert PathSmoothingPlanner(MeanOverTime(), "similarity").frames_kept_inside(lagged(motion), HEIGHT, WIDTH) == 0
         with pytest.raises(ValueError, match="crop_ratio"):
             PathSmoothingPlanner(MeanOverTime(), crop_ratio=1.5)
         with pytest.raises(ValueError, match="plans for crop_ratio"):
