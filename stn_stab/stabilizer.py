@@ -88,6 +88,10 @@ class StabilizerModule(nn.Module):
             raise ValueError(f"crop_ratio must be in [0, 1), got {crop_ratio}")
         if estimator_bn not in ESTIMATOR_BN_MODES:
             raise ValueError(f"estimator_bn must be one of {ESTIMATOR_BN_MODES}, got {estimator_bn!r}")
+        # planners that keep the frames inside the crop window (the L1 planner) must plan for this window
+        planned_crop = getattr(planner, "crop_ratio", None)
+        if planned_crop is not None and float(planned_crop) != float(crop_ratio):
+            raise ValueError(f"the planner plans for crop_ratio {planned_crop}, the module crops {crop_ratio}")
         self.estimator = estimator
         self.planner = planner
         self.synthesis = synthesis

@@ -5,11 +5,12 @@ from typing import Optional
 
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathSmoothingPlanner
+from stn_stab.planning.l1_optimal import L1OptimalPlanner
 from stn_stab.planning.path_smoothing import end_pad_frames
 from stn_stab.smoothing import build_smoother
 from stn_stab.smoothing.units import DEFAULT_FPS, TABLE_7_2_HOMOGRAPHY, TABLE_7_3_TRANSLATION, level_from_units
 from stn_stab.stabilizer import StabilizerModule
-from stn_stab.system_names import DEFAULT_LAG_MOTION, DEFAULT_METHOD, FILTERS, METHODS
+from stn_stab.system_names import DEFAULT_LAG_MOTION, DEFAULT_METHOD, FILTERS, L1_METHODS, METHODS
 
 __all__ = ["DEFAULT_LAG_MOTION", "DEFAULT_METHOD", "FILTERS", "METHODS", "build_stabilizer", "default_level",
            "uses_full_frame"]
@@ -65,13 +66,17 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
             :class:`~stn_stab.stabilizer.StabilizerModule`). The other systems use lag 1 only.
         still_camera: the ``*-filter`` systems' view lock (:class:`~stn_stab.planning.PathSmoothingPlanner`):
             ``"auto"`` (default) locks the view when the smoothed path says the camera stood still, ``"on"``
-            always, ``"off"`` never. The Ch. 5/6 and MVI systems take only ``"auto"`` or ``"off"`` (no lock).
+            always, ``"off"`` never. The Ch. 5/6, MVI and ``*-l1`` systems take only ``"auto"`` or ``"off"``
+            (no lock; the L1 path is constant wherever the crop budget allows one).
         cutoff_hz: instead of ``level``, the filter's cut-off in Hz (Butterworth, FFT, Gaussian); see
             :func:`~stn_stab.smoothing.units.level_from_units`.
         window_s: instead of ``level``, the smoothing window in seconds (moving average, EWMA, Kalman time
             constant, Gaussian sigma).
         train_estimator: let the estimator train inside a training model
             (:class:`~stn_stab.stabilizer.StabilizerModule`); default frozen and in eval mode.
+
+    The ``*-l1`` systems (:class:`~stn_stab.planning.l1_optimal.L1OptimalPlanner`, with this ``crop_ratio``) plan
+    outside the autograd graph and cannot be scripted or exported.
 
     Raises:
         ValueError: unknown method or filter, a filter given to a method without one, more than one of
@@ -84,6 +89,15 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         raise ValueError("give at most one of level, cutoff_hz and window_s")
     if estimator is None:
         estimator = MotionEstimator.pretrained(full_frame=uses_full_frame(method))
+    if method in L1_METHODS:
+        if filter_name is not None or strengths:
+            raise ValueError(f"method {method!r} takes no --filter/--level (use a *-filter method)")
+        if still_camera == "on":
+            raise ValueError(f"method {method!r} cannot lock the view (--still-camera on): use a *-filter method")
+        model = method.split("-")[0]
+        planner_l1 = L1OptimalPlanner(model, crop_ratio=crop_ratio)
+        return StabilizerModule(estimator, planner_l1, "translate" if model == "translation" else "warp", crop_ratio,
+                                train_estimator=train_estimator)
     if method.endswith("-filter"):
         name = filter_name or (DEFAULT_FILTER if method == DEFAULT_METHOD else "butterworth")
         if name not in FILTERS:
@@ -100,7 +114,9 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
         smoother = build_smoother(name, lvl, fps)
         model = method.split("-")[0]
         synthesis = "translate" if model == "translation" else "warp"
-        planner = PathSmoothingPlanner(smoother, model, end_pad=end_pad_frames(fps), still_camera=still_camera)
+        # crop_ratio: frames whose filtered correction would show a black border are pulled back inside the crop
+        planner = PathSmoothingPlanner(smoother, model, end_pad=end_pad_frames(fps), still_camera=still_camera,
+                                       crop_ratio=crop_ratio)
         return StabilizerModule(estimator, planner, synthesis, crop_ratio, train_estimator=train_estimator)
     if filter_name is not None or strengths:
         raise ValueError(f"method {method!r} takes no --filter/--level (use a *-filter method)")
