@@ -2,16 +2,16 @@
 
 from typing import Optional
 
+from stn_stab.catalogue import DEFAULT_LAG_MOTION, DEFAULT_METHOD, FILTERS, METHODS, SYSTEMS, system_spec
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning import LagAveragePlanner, MotionIntegrationPlanner, PathSmoothingPlanner
 from stn_stab.planning.path_smoothing import end_pad_frames
 from stn_stab.smoothing import build_smoother
 from stn_stab.smoothing.units import TABLE_7_2_HOMOGRAPHY, TABLE_7_3_TRANSLATION
 from stn_stab.stabilizer import StabilizerModule
-from stn_stab.system_names import DEFAULT_LAG_MOTION, DEFAULT_METHOD, FILTERS, METHODS
 
-__all__ = ["DEFAULT_LAG_MOTION", "DEFAULT_METHOD", "FILTERS", "METHODS", "build_stabilizer", "default_level",
-           "uses_full_frame"]
+__all__ = ["DEFAULT_LAG_MOTION", "DEFAULT_METHOD", "FILTERS", "METHODS", "SYSTEMS", "build_stabilizer",
+           "default_level", "uses_full_frame"]
 
 DEFAULT_FILTER = "butterworth"
 DEFAULT_LEVEL = 60.0  # Table 7.2
@@ -21,7 +21,7 @@ def default_level(method: str, filter_name: str) -> float:
     """Tables 7.2 / 7.3 where the thesis selects a level, else a documented middle of Table 7.1."""
     if method == DEFAULT_METHOD and filter_name == DEFAULT_FILTER:
         return DEFAULT_LEVEL
-    table = TABLE_7_3_TRANSLATION if method.startswith("translation") else TABLE_7_2_HOMOGRAPHY
+    table = TABLE_7_3_TRANSLATION if system_spec(method).model == "translation" else TABLE_7_2_HOMOGRAPHY
     if filter_name in table:
         return float(table[filter_name])
     fallback = {"gaussian": 10.0, "fft": 50.0, "moving_average": 20.0, "ewma": 20.0}
@@ -29,13 +29,9 @@ def default_level(method: str, filter_name: str) -> float:
 
 
 def uses_full_frame(method: str) -> bool:
-    """Whether ``method``'s default estimator refines motion on the whole frame (``MotionEstimator.full_frame``).
-
-    Yes for the warp systems, which follow rotation and zoom: on bikes.mp4 (a vehicle fills the centre crop)
-    similarity-filter went from SSIM 0.629 to 0.747 with it. No for the translation systems: there it changed
-    the mean SSIM over bikes / carphone / static by +0.002 only, and costs 3.5x the motion pass.
-    """
-    return not method.startswith("translation-")
+    """Whether ``method``'s default estimator refines motion on the whole frame (``MotionEstimator.full_frame``):
+    :attr:`stn_stab.catalogue.SystemSpec.full_frame`."""
+    return system_spec(method).full_frame
 
 
 def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = None,
@@ -65,28 +61,23 @@ def build_stabilizer(method: str = DEFAULT_METHOD, filter_name: Optional[str] = 
     Raises:
         ValueError: unknown method or filter, or a filter given to a method without one.
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    spec = system_spec(method)
     if estimator is None:
-        estimator = MotionEstimator.pretrained(full_frame=uses_full_frame(method))
-    if method.endswith("-filter"):
-        name = filter_name or (DEFAULT_FILTER if method == DEFAULT_METHOD else "butterworth")
+        estimator = MotionEstimator.pretrained(full_frame=spec.full_frame)
+    if spec.has_filter:
+        name = filter_name or DEFAULT_FILTER
         if name not in FILTERS:
             raise ValueError(f"unknown filter {name!r}; choose one of {', '.join(FILTERS)}")
         lvl = float(level) if level is not None else default_level(method, name)
         smoother = build_smoother(name, lvl, fps)
-        model = method.split("-")[0]
-        synthesis = "translate" if model == "translation" else "warp"
-        planner = PathSmoothingPlanner(smoother, model, end_pad=end_pad_frames(fps), still_camera=still_camera)
-        return StabilizerModule(estimator, planner, synthesis, crop_ratio)
+        planner = PathSmoothingPlanner(smoother, spec.model, end_pad=end_pad_frames(fps), still_camera=still_camera)
+        return StabilizerModule(estimator, planner, spec.synthesis, crop_ratio)
     if filter_name is not None or level is not None:
         raise ValueError(f"method {method!r} takes no --filter/--level (use a *-filter method)")
     if still_camera == "on":
         raise ValueError(f"method {method!r} cannot lock the view (--still-camera on): use a *-filter method")
-    if method.startswith("homography-ma"):
-        planner = LagAveragePlanner(window, "mean", method.endswith("dual"), "homography")
-        return StabilizerModule(estimator, planner, "warp", crop_ratio, clamp_scale=True, lag_motion=lag_motion)
-    if method.startswith("translation-ewma"):
-        planner = LagAveragePlanner(window, "ewma", method.endswith("dual"), "translation")
-        return StabilizerModule(estimator, planner, "translate", crop_ratio, lag_motion=lag_motion)
-    return StabilizerModule(estimator, MotionIntegrationPlanner(damping, "translation"), "translate", crop_ratio)
+    if spec.planner == "lag_average":
+        planner = LagAveragePlanner(window, spec.weighting, spec.dual, spec.model)
+        return StabilizerModule(estimator, planner, spec.synthesis, crop_ratio, clamp_scale=spec.clamp_scale,
+                                lag_motion=lag_motion)
+    return StabilizerModule(estimator, MotionIntegrationPlanner(damping, spec.model), spec.synthesis, crop_ratio)

@@ -5,24 +5,24 @@ the shake follows Algorithm 1 (``stn_stab.data.synthetic_video``), and the clip 
 track so that audio passthrough is visible too.
 """
 
+from __future__ import annotations
+
 import argparse
 import math
 import os
 import sys
 from fractions import Fraction
-from typing import Dict, List, Optional, Tuple
+from typing import TYPE_CHECKING, Dict, List, Optional, Tuple
 
-import av
-import av.error
-import numpy as np
-import torch
-
+from stn_stab.catalogue import DEFAULT_METHOD, METHODS
 from stn_stab.cli import stabilize
 from stn_stab.cli._command import EXIT_BAD_INPUT, EXIT_OK
-from stn_stab.data.procedural import render_scene_video
-from stn_stab.data.synthetic_video import make_unsteady_video
-from stn_stab.io import AtomicOutputFile, VideoReader
-from stn_stab.systems import METHODS
+from stn_stab.pipeline.options import MIN_SIZE, StabilizeOptions
+
+if TYPE_CHECKING:
+    import torch
+
+# av, numpy, torch and the scene code are imported where they are used: `demo --help` loads none of them
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,8 +43,8 @@ def parse_size(text: str) -> Tuple[int, int]:
     if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
         raise ValueError(f"--size must be WxH, e.g. 480x360, got {text!r}")
     width, height = int(parts[0]), int(parts[1])
-    if min(width, height) < stabilize.MIN_SIZE:
-        raise ValueError(f"--size {text}: each side must be >= {stabilize.MIN_SIZE}")
+    if min(width, height) < MIN_SIZE:
+        raise ValueError(f"--size {text}: each side must be >= {MIN_SIZE}")
     return width, height
 
 
@@ -53,6 +53,8 @@ def write_clip(path: str, frames: torch.Tensor, fps: int = 30, with_audio: bool 
 
     An odd height or width loses its last row or column (``yuv420p`` needs even sizes).
     """
+    from stn_stab.io import AtomicOutputFile
+
     frames = frames[..., : frames.shape[-2] // 2 * 2, : frames.shape[-1] // 2 * 2]
     target = AtomicOutputFile(path)
     try:
@@ -63,6 +65,10 @@ def write_clip(path: str, frames: torch.Tensor, fps: int = 30, with_audio: bool 
 
 
 def _encode(path: str, frames: torch.Tensor, fps: int, with_audio: bool) -> None:
+    import av
+    import numpy as np
+    import torch
+
     with av.open(path, "w", format="mp4") as container:
         stream = container.add_stream("libx264", rate=fps, options={"crf": "16", "preset": "veryfast"})
         stream.width, stream.height = frames.shape[-1], frames.shape[-2]
@@ -96,6 +102,9 @@ def scores(shaky_path: str, stable_path: str, ground_truth: torch.Tensor) -> Dic
     frames, which needs no ground truth (higher = steadier).
     """
     # imported here: torchmetrics takes seconds to import, which every other command would pay too
+    import torch
+
+    from stn_stab.io import VideoReader
     from stn_stab.metrics.functional.no_reference import interframe_transformation_fidelity
     from stn_stab.metrics.functional.reference import center_crop_to_match, video_ssim
 
@@ -112,6 +121,12 @@ def scores(shaky_path: str, stable_path: str, ground_truth: torch.Tensor) -> Dic
 
 def run(args: argparse.Namespace) -> int:
     """Make the demo clips, stabilise, print the SSIM line; returns the exit code (0, 2, or stabilize's)."""
+    import av.error
+    import torch
+
+    from stn_stab.data.procedural import render_scene_video
+    from stn_stab.data.synthetic_video import make_unsteady_video
+
     try:
         width, height = parse_size(args.size)
         if args.frames < 2:
@@ -127,11 +142,9 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError, av.error.FFmpegError) as err:
         print(f"stn-stab: error: {' '.join(str(err).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    argv = [shaky_path, "-o", out_path, "--device", args.device, "--batch-size", str(args.batch_size)]
-    argv += (["--method", args.method] if args.method else []) + (["--quiet"] if args.quiet else [])
-    parser = argparse.ArgumentParser()
-    stabilize.add_arguments(parser)
-    code = stabilize.run(parser.parse_args(argv))
+    options = StabilizeOptions(method=args.method or DEFAULT_METHOD, device=args.device,
+                               batch_size=args.batch_size, progress=not args.quiet)
+    code = stabilize.run_options(shaky_path, out_path, options)
     if code != EXIT_OK:
         return code
     score = scores(shaky_path, out_path, pair.ground_truth)

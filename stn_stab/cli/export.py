@@ -18,7 +18,7 @@ import torch
 
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.stabilizer import StabilizerModule
-from stn_stab.system_names import DEFAULT_KEYFRAME_INTERVAL, DEFAULT_LAG_MOTION, LAG_MOTIONS
+from stn_stab.catalogue import DEFAULT_KEYFRAME_INTERVAL, DEFAULT_LAG_MOTION, LAG_MOTIONS
 from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer, uses_full_frame
 
 

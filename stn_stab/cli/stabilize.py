@@ -1,30 +1,24 @@
 """``python -m stn_stab stabilize INPUT -o OUTPUT``: a shaky video file in, a stable one out.
 
-Two streaming passes over the file (motion, then rendering) with the small camera path planned in
-between, so memory does not grow with the video's length. Audio, frame count, timestamps (variable frame
-rate too) and rotation metadata are kept. Every output (the video, ``--transforms``, ``--plot``) is written
-to a temporary file and renamed only when the whole run succeeded: a failure never leaves a partial file nor
-touches an existing one, and the input is only ever opened for reading.
+Many files (``stabilize A B C -o OUT_DIR``, or a folder as input) run in one process, or ``--jobs`` processes.
 
-This module is the command line itself (arguments, errors, exit codes) and loads no torch: it starts decoding
-the motion pass's frames (:mod:`stn_stab.motion_input`) and only then imports the work,
-:mod:`stn_stab.cli.stabilize_file`, whose torch import (1.4-1.8 s) overlaps the decoding.
+The work is :mod:`stn_stab.pipeline`'s: this module maps the arguments to
+:class:`~stn_stab.pipeline.options.StabilizeOptions` and errors to exit codes, and loads no torch before it has
+started decoding the motion pass's frames (:mod:`stn_stab.motion_input`): only then does it import the pipeline's
+file run, :mod:`stn_stab.pipeline.file`, whose torch import overlaps the decoding.
 
 Exit codes: 0 success, 2 bad input or arguments (one ``stn-stab: error: ...`` line on stderr), 1 an
 unexpected internal error (one line too; ``--debug`` shows the traceback), 130 interrupted (Ctrl-C), 143 / 129
-stopped by SIGTERM / SIGHUP (its temporary files deleted, as for Ctrl-C).
+stopped by SIGTERM / SIGHUP (its temporary files deleted, as for Ctrl-C). With several inputs a failed file is
+reported and the others go on; the exit code is then 2 (or 1 if an internal error was among the failures).
 """
 
 import argparse
-import math
 import os
 import sys
 from typing import List, Optional
 
-from stn_stab.cli._command import run_reporting_errors
-from stn_stab.io.errors import VideoError
-from stn_stab.motion_input import MOTION_BATCH_FRAMES, MotionInput
-from stn_stab.system_names import (
+from stn_stab.catalogue import (
     DEFAULT_KEYFRAME_INTERVAL,
     DEFAULT_LAG_MOTION,
     DEFAULT_METHOD,
@@ -32,27 +26,26 @@ from stn_stab.system_names import (
     LAG_MOTIONS,
     METHODS,
 )
+from stn_stab.cli._command import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, run_reporting_errors
+from stn_stab.io.errors import VideoError
+from stn_stab.motion_input import MOTION_BATCH_FRAMES, MotionInput
+from stn_stab.pipeline.errors import StabilizeError
+from stn_stab.pipeline.options import DEFAULT_FRAME_CACHE_MB, MIN_SIZE, StabilizeOptions, frame_cache_bytes
 
-MIN_SIZE = 32  # smaller frames carry too little detail for the 160x120 network
-TRANSFORMS_EXTENSIONS = (".json", ".csv")
-PLOT_EXTENSIONS = (".png",)
-AUTO_FILTER_METHODS = ("translation-filter", "homography-filter")
+__all__ = ["MIN_SIZE", "StabilizeError", "add_arguments", "main", "options_from_args", "run", "run_options"]
+
 IMPORT_SWITCH_INTERVAL_S = 0.0002  # GIL switch interval while torch loads beside the decoding thread
-#: the motion pass's last decoded frames kept for the render pass (stn_stab.io.frame_cache), in MB: the render
-#: pass need not decode those again. A fixed budget, so the peak memory is the same for every length; this one
-#: keeps the peak RSS under 1.5 GB up to 1080p (1.13 GB without a cache at 1080p, 0.87 GB at 720p) and holds the
-#: last 242 frames (8 s) of a 720p video
-DEFAULT_FRAME_CACHE_MB = 320
-
-
-class StabilizeError(Exception):
-    """A user-facing error: printed as one line, exit code 2."""
+USER_ERRORS = (VideoError, StabilizeError, OSError, ValueError)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", help="input video file (never modified)")
+    parser.add_argument("input", nargs="+",
+                        help="input video file (never modified); several files, or a folder of videos, are "
+                             "stabilised into the folder -o names, in one process")
     parser.add_argument("-o", "--output", required=True,
-                        help="output video (.mp4, .mov, .mkv, .m4v); an existing file is replaced on success")
+                        help="output video (.mp4, .mov, .mkv, .m4v); an existing file is replaced on success. With "
+                             "several inputs or a folder: the output folder (made if missing), one file per input "
+                             "with the input's name")
     parser.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS),
                         help=f"stabilisation system (default {DEFAULT_METHOD})")
     parser.add_argument("--filter", dest="filter_name", default=None, choices=FILTERS + ["auto"],
@@ -92,89 +85,119 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--crf", type=int, default=18, help="H.264 quality, 0-51, lower is better (18)")
     parser.add_argument("--transforms", default=None, help="write per-frame transforms to this .json or .csv")
     parser.add_argument("--plot", default=None, help="write a camera-path plot (raw vs smoothed) to this .png")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="several inputs: files stabilised at once, each in a process of its own (1)")
+    parser.add_argument("--skip-existing", action="store_true",
+                        help="several inputs: keep an output that exists already (a re-run resumes)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars, no summary line")
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of internal errors")
 
 
-
-
-def check_args(args: argparse.Namespace) -> None:
-    """Raise :class:`StabilizeError` for arguments that no input could make valid."""
-    if args.batch_size < 1:
-        raise StabilizeError(f"--batch-size must be >= 1, got {args.batch_size}")
-    if args.refine < 0:
-        raise StabilizeError(f"--refine must be >= 0, got {args.refine}")
-    if args.frame_cache_mb < 0:
-        raise StabilizeError(f"--frame-cache-mb must be >= 0, got {args.frame_cache_mb}")
-    if args.keyframe_interval < 1:
-        raise StabilizeError(f"--keyframe-interval must be >= 1, got {args.keyframe_interval}")
-    if not 0.0 <= args.crop < 0.9:  # also rejects NaN
-        raise StabilizeError(f"--crop must be in [0, 0.9), got {args.crop}")
-    if args.level is not None and not (math.isfinite(args.level) and args.level > 0):
-        raise StabilizeError(f"--level must be a positive number, got {args.level}")
-    if args.filter_name == "auto":
-        if args.method not in AUTO_FILTER_METHODS:
-            raise StabilizeError(f"--filter auto works with --method {' or '.join(AUTO_FILTER_METHODS)}, "
-                                 f"not {args.method}")
-        if args.level is not None:
-            raise StabilizeError("--filter auto chooses the level itself; drop --level")
-    if not 0 <= args.crf <= 51:
-        raise StabilizeError(f"--crf must be in [0, 51], got {args.crf}")
-    for flag, path, exts in (("--transforms", args.transforms, TRANSFORMS_EXTENSIONS),
-                             ("--plot", args.plot, PLOT_EXTENSIONS)):
-        if path is not None and os.path.splitext(path)[1].lower() not in exts:
-            raise StabilizeError(f"{flag} {path}: expected one of {', '.join(exts)}")
-
-
-def frame_cache_bytes(args: argparse.Namespace) -> int:
-    """``--frame-cache-mb`` in bytes."""
-    return args.frame_cache_mb * 2 ** 20
+def options_from_args(args: argparse.Namespace) -> StabilizeOptions:
+    """The pipeline's options from the parsed arguments (:func:`add_arguments`)."""
+    return StabilizeOptions(
+        method=args.method, filter_name=args.filter_name, level=args.level, lag_motion=args.lag_motion,
+        crop=args.crop, device=args.device, batch_size=args.batch_size, refine=args.refine, weights=args.weights,
+        full_frame=args.full_frame, still_camera=args.still_camera, keyframe_interval=args.keyframe_interval,
+        frame_cache_mb=args.frame_cache_mb, crf=args.crf, transforms=args.transforms, plot=args.plot,
+        progress=not args.quiet)
 
 
 def _import_beside_decoding():
-    """Import :func:`stn_stab.cli.stabilize_file.stabilize_file` (torch, kornia, the network: 1.4-1.8 s).
+    """Import :func:`stn_stab.pipeline.file.run_stabilize` (torch, kornia, the network).
 
     The import runs Python code nearly all the time, and the decoding thread needs the GIL briefly for every
-    frame: with a 0.2 ms switch interval instead of 5 ms it gets it sooner, and decodes 245 instead of 180 of a
-    10 s 720p clip's 300 frames while the import lasts (the import takes no longer).
+    frame: with a 0.2 ms switch interval instead of 5 ms it gets it sooner, and decodes more frames while the
+    import lasts (the import takes no longer).
     """
     previous = sys.getswitchinterval()
     sys.setswitchinterval(IMPORT_SWITCH_INTERVAL_S)
     try:
-        from stn_stab.cli.stabilize_file import stabilize_file
+        from stn_stab.pipeline.file import run_stabilize
     finally:
         sys.setswitchinterval(previous)
-    return stabilize_file
+    return run_stabilize
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run with parsed arguments; every error and warning is one ``stn-stab: ...`` line on stderr.
+def run_options(input: str, output: str, options: StabilizeOptions, debug: bool = False) -> int:
+    """Stabilise one file as the command line does: every error and warning is one ``stn-stab: ...`` line on
+    stderr, and (unless ``options.progress`` is off) one summary line on stdout.
 
     Returns:
         The exit code: 0, 2 (bad input or arguments), 1 (internal error), 130 (interrupted) or 128 + the number
         of the stop signal (SIGTERM: 143).
     """
-    def stabilize() -> dict:
-        check_args(args)  # bad arguments fail at once, before any decoding or torch
+    def stabilize():
+        options.validate()  # bad options fail at once, before any decoding or torch
         # the motion pass's decoding starts first, in a thread, and runs while torch loads
-        motion_input = MotionInput.start(args.input, cache_bytes=frame_cache_bytes(args))
+        motion_input = MotionInput.start(input, cache_bytes=frame_cache_bytes(options))
         try:
-            stabilize_file = _import_beside_decoding()
-            return stabilize_file(args, motion_input)
+            run_stabilize = _import_beside_decoding()
+            return run_stabilize(input, output, options, motion_input)
         finally:
             if motion_input is not None:
                 motion_input.close()
 
-    summary, code = run_reporting_errors(stabilize, (VideoError, StabilizeError, OSError, ValueError), args.debug,
-                                         "interrupted; no output written")
-    if summary is None:
+    report, code = run_reporting_errors(stabilize, USER_ERRORS, debug, "interrupted; no output written")
+    if report is None:
         return code
-    if not args.quiet:
-        print(f"{args.output}: {summary['frames']} frames, {summary['size_in'][0]}x{summary['size_in'][1]} -> "
-              f"{summary['size_out'][0]}x{summary['size_out'][1]}, {summary['system']}"
-              f"{', still camera: view locked' if summary['locked_view'] else ''}"
-              f"{', audio kept' if summary['audio'] else ''}")
+    if options.progress:
+        print(f"{output}: {report.frames} frames, {report.size_in[0]}x{report.size_in[1]} -> "
+              f"{report.size_out[0]}x{report.size_out[1]}, {report.system}"
+              f"{', still camera: view locked' if report.locked_view else ''}"
+              f"{', audio kept' if report.audio else ''}")
     return code
+
+
+def _is_batch(inputs: List[str]) -> bool:
+    return len(inputs) > 1 or os.path.isdir(inputs[0])
+
+
+def run_batch(inputs: List[str], out_dir: str, options: StabilizeOptions, jobs: int = 1,
+              skip_existing: bool = False, debug: bool = False) -> int:
+    """Stabilise many files (folders expanded) into ``out_dir``: a progress bar over the files, each failure on a
+    ``stn-stab: error: FILE: ...`` line, and a summary table on stdout (unless ``options.progress`` is off).
+
+    Returns:
+        0 when every file was stabilised (or skipped), 2 when some failed on their input, 1 when an internal error
+        was among the failures; 2 also for bad arguments, before any file; 130 / 128 + signal when stopped.
+    """
+    def stabilize():
+        from stn_stab.pipeline.batch import batch_outputs, stabilize_files
+
+        options.validate()
+        if options.transforms or options.plot:
+            raise StabilizeError("--transforms and --plot write one file: give one input")
+        if jobs < 1:
+            raise StabilizeError(f"--jobs must be >= 1, got {jobs}")
+        batch_outputs(inputs, out_dir)  # bad inputs or clashing names fail before any work
+        return stabilize_files(inputs, out_dir, options, jobs=jobs, skip_existing=skip_existing,
+                               progress=options.progress)
+
+    reports, code = run_reporting_errors(stabilize, USER_ERRORS, debug, "interrupted")
+    if reports is None:
+        return code
+    from stn_stab.pipeline.batch import summary_table
+
+    for report in reports:
+        for text in report.warnings:
+            print(f"stn-stab: warning: {report.input}: {text}", file=sys.stderr)
+        if report.error is not None:
+            print(f"stn-stab: error: {report.input}: {report.error}", file=sys.stderr)
+    if options.progress:
+        print(summary_table(reports))
+    failed = [r for r in reports if not r.ok]
+    if not failed:
+        return EXIT_OK
+    return EXIT_INTERNAL if any(r.error_kind == "internal" for r in failed) else EXIT_BAD_INPUT
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run with parsed arguments (:func:`add_arguments`); returns the exit code."""
+    options = options_from_args(args)
+    if _is_batch(args.input):
+        return run_batch(args.input, args.output, options, args.jobs, args.skip_existing, args.debug)
+    return run_options(args.input[0], args.output, options, args.debug)
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -3,17 +3,16 @@
 
 By default each run is its own process (``python -m stn_stab stabilize IN -o OUT --method M --quiet``), so
 its wall time covers what a user waits for (Python start-up, model load, both passes, encoding) and its
-peak RSS is its own, like the FFmpeg peers'. ``in_process=True`` calls the same CLI code
-(:func:`stn_stab.cli.stabilize.main`) inside this process instead: faster (no start-up), but the time then
-excludes the start-up and no peak RSS is measured.
+peak RSS is its own, like the FFmpeg peers'. ``in_process=True`` calls the same pipeline
+(:func:`stn_stab.pipeline.stabilize_file`, with the command line's defaults) inside this process instead: faster
+(no start-up), but the time then excludes the start-up and no peak RSS is measured.
 """
 
-import contextlib
-import io
 import math
 import os
 import sys
 import time
+import warnings
 from typing import Dict, List
 
 import torch
@@ -49,18 +48,26 @@ def run_ours(method: str, inp: str, out: str, threads: int = 1, in_process: bool
         threads: torch / OpenMP threads of the run.
         in_process: call the CLI code in this process (no peak RSS, NaN) instead of a child process.
     """
-    args = ours_command(method, inp, out)
     if not in_process:
+        args = ours_command(method, inp, out)
         return run_measured([sys.executable, "-m", "stn_stab", *args], env=thread_env(threads))
-    from stn_stab.cli import stabilize
+    from stn_stab.io.errors import VideoError
+    from stn_stab.pipeline import StabilizeError, stabilize_file
+    from stn_stab.pipeline.errors import one_line
 
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
-    err = io.StringIO()
     start = time.perf_counter()
+    # exit codes and messages as the command line's (stn_stab.cli._command): 2 bad input, 1 internal error
+    code, err = 0, ""
     try:
-        with contextlib.redirect_stderr(err):
-            code = stabilize.main(args[1:])
+        with warnings.catch_warnings(record=True):  # the report has them
+            report = stabilize_file(inp, out, method=method)
+        err = "".join(f"stn-stab: warning: {text}\n" for text in report.warnings)
+    except (VideoError, StabilizeError, OSError, ValueError) as error:
+        code, err = 2, f"stn-stab: error: {one_line(error)}"
+    except Exception as error:  # noqa: BLE001 - a failed run is a result of the evaluation, not its end
+        code, err = 1, f"stn-stab: internal error: {type(error).__name__}: {one_line(error)}"
     finally:
         torch.set_num_threads(previous)
-    return ProcessStats(time.perf_counter() - start, math.nan, code, err.getvalue()[-20000:])
+    return ProcessStats(time.perf_counter() - start, math.nan, code, err)

@@ -16,7 +16,6 @@ is in memory or on disk at a time. The clip's motion-estimation error is measure
 ``out/charts/*.png`` (:mod:`stn_stab.evaluation.report`), each written atomically.
 """
 
-import argparse
 import json
 import math
 import os
@@ -73,12 +72,11 @@ READ_BATCH = 32
 
 
 def _cli_default(name: str) -> Any:
-    """A default of ``stn-stab stabilize`` (our runs use the defaults; the oracle and the estimator follow them)."""
-    from stn_stab.cli import stabilize
+    """A default of ``stn-stab stabilize`` (our runs use the defaults; the oracle and the estimator follow them):
+    :class:`~stn_stab.pipeline.options.StabilizeOptions`'s."""
+    from stn_stab.pipeline.options import StabilizeOptions
 
-    parser = argparse.ArgumentParser()
-    stabilize.add_arguments(parser)
-    return parser.get_default(name)
+    return getattr(StabilizeOptions(), name)
 
 
 @dataclass

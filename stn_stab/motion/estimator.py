@@ -16,7 +16,10 @@ from stn_stab.motion.full_frame import (
 from stn_stab.motion.keyframes import consecutive_from_keyframes, keyframe_lags
 from stn_stab.motion.localization import LocalizationNet, crop_normalized_to_frame_pixels, prepare_frames
 from stn_stab.motion.refine import dominant_motion_refine, lucas_kanade_refine
-from stn_stab.system_names import DEFAULT_KEYFRAME_INTERVAL
+
+#: frames between the keyframes that lag-1 motion is estimated against (stn_stab.motion.keyframes); the
+#: catalogue's default (stn_stab.catalogue.DEFAULT_KEYFRAME_INTERVAL) is the same number
+DEFAULT_KEYFRAME_INTERVAL = 10
 
 
 def usable_homographies(homographies: Tensor) -> Tensor:

@@ -21,9 +21,9 @@ import pytest
 import torch
 
 from stn_stab import motion_input, streaming
-from stn_stab.cli import stabilize_file
 from stn_stab.io import probe_video
 from stn_stab.motion.estimator import MotionEstimator
+from stn_stab.pipeline import file as pipeline_file
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -366,7 +366,7 @@ class TestBadInput:
 
         # the motion pass's decoding probes first (a failure there only means no early start), then the run itself
         monkeypatch.setattr(motion_input, "probe_video", denied)
-        monkeypatch.setattr(stabilize_file, "probe_video", denied)
+        monkeypatch.setattr(pipeline_file, "probe_video", denied)
         result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"))
         helpers.assert_one_line_error(result, "Permission denied")
 
@@ -707,19 +707,15 @@ class TestNonFiniteMotion:
 
 class TestHelpers:
     def test_strictly_increasing(self):
-        assert stabilize_file.strictly_increasing([0, 5, 5, 3, 9]) == ([0, 5, 6, 7, 9], 2)
-        assert stabilize_file.strictly_increasing([0, 1, 2]) == ([0, 1, 2], 0)
+        assert pipeline_file.strictly_increasing([0, 5, 5, 3, 9]) == ([0, 5, 6, 7, 9], 2)
+        assert pipeline_file.strictly_increasing([0, 1, 2]) == ([0, 1, 2], 0)
 
     def test_the_estimator_runs_with_folded_batch_norms(self, plain_mp4, tmp_path):
         # inference only: the CLI folds the BatchNorms into the convolutions (fold_batch_norms), ~10 % of the
         # motion pass
-        import argparse
+        from stn_stab.pipeline.options import StabilizeOptions
 
-        from stn_stab.cli.stabilize import add_arguments
-
-        parser = argparse.ArgumentParser()
-        add_arguments(parser)
-        estimator = stabilize_file._load_estimator(parser.parse_args([plain_mp4.path, "-o", str(tmp_path / "o.mp4")]))
+        estimator = pipeline_file._load_estimator(StabilizeOptions())
         assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in estimator.modules())
         assert not estimator.localization.training
 
@@ -748,13 +744,15 @@ class TestMotionInputHandOver:
 
     @staticmethod
     def parsed(*argv: str):
+        """``(input, output, options)`` of a command line."""
         import argparse
 
-        from stn_stab.cli.stabilize import add_arguments
+        from stn_stab.cli.stabilize import add_arguments, options_from_args
 
         parser = argparse.ArgumentParser()
         add_arguments(parser)
-        return parser.parse_args([*argv, "--quiet"])
+        args = parser.parse_args([*argv, "--quiet"])
+        return args.input[0], args.output, options_from_args(args)
 
     @staticmethod
     def ended(ahead) -> bool:
@@ -769,8 +767,8 @@ class TestMotionInputHandOver:
         if in_process and not fork_available():
             pytest.skip("needs os.fork (Linux)")
         ahead = MotionInput.start(plain_mp4.path, in_process=in_process)
-        summary = stabilize_file.stabilize_file(self.parsed(plain_mp4.path, "-o", str(tmp_path / "o.mp4")), ahead)
-        assert summary["frames"] == 10
+        summary = pipeline_file.run_stabilize(*self.parsed(plain_mp4.path, "-o", str(tmp_path / "o.mp4")), ahead)
+        assert summary.frames == 10
         assert ahead.decoded_all and self.ended(ahead)
         if not in_process:
             assert ahead.frames._buffer.empty()  # all taken by the motion pass
@@ -784,8 +782,8 @@ class TestMotionInputHandOver:
             pytest.skip("needs os.fork (Linux)")
         other = MotionInput.start(full_mp4.path, in_process=in_process)
         output = str(tmp_path / "o.mp4")
-        summary = stabilize_file.stabilize_file(self.parsed(plain_mp4.path, "-o", output), other)
-        assert summary["frames"] == 10 and len(helpers.decoded_pts(output)) == 10
+        summary = pipeline_file.run_stabilize(*self.parsed(plain_mp4.path, "-o", output), other)
+        assert summary.frames == 10 and len(helpers.decoded_pts(output)) == 10
         assert self.ended(other)  # closed, not left running
 
     @pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
@@ -798,8 +796,8 @@ class TestMotionInputHandOver:
             ahead = MotionInput.start(full_mp4.path, cache_bytes=2 ** 26, in_process=in_process)
             # whole-pixel shifts, encoded losslessly: x264's frame threads cannot make the two files differ
             args = self.parsed(full_mp4.path, "-o", output, "--method", "translation-filter", "--crf", "0")
-            summary = stabilize_file.stabilize_file(args, ahead)
-            assert summary["frames_reused"] > 0  # the kept frames were rendered, not decoded again
+            summary = pipeline_file.run_stabilize(*args, ahead)
+            assert summary.frames_reused > 0  # the kept frames were rendered, not decoded again
             with av.open(output) as container:
                 outputs.append(np.stack([frame.to_ndarray() for frame in container.decode(video=0)]))
         assert outputs[0].shape == outputs[1].shape and np.array_equal(outputs[0], outputs[1])
@@ -823,12 +821,12 @@ class TestMotionInputHandOver:
             outputs[budget] = str(tmp_path / f"cache_{budget.split()[0]}.mp4")
             megabytes = "0" if budget == "0" else "512"
             if budget == "5 frames":  # below a megabyte at this size
-                monkeypatch.setattr(stabilize_file, "frame_cache_bytes", lambda args: 5 * one)
-            summary = stabilize_file.stabilize_file(self.parsed(full_mp4.path, "-o", outputs[budget], "--crf", "0",
+                monkeypatch.setattr(pipeline_file, "frame_cache_bytes", lambda args: 5 * one)
+            summary = pipeline_file.run_stabilize(*self.parsed(full_mp4.path, "-o", outputs[budget], "--crf", "0",
                                                                 "--frame-cache-mb", megabytes))
             monkeypatch.undo()
             monkeypatch.setattr(decoding, "open_input", lambda path: opened.append(path) or real_open(path))
-            assert summary["frames_reused"] == reused
+            assert summary.frames_reused == reused
             assert opened.count(full_mp4.path) == opens  # the passes' decoders
         # the same frames rendered every way (lossless: lossy x264 output differs a little from run to run)
         decoded = {}
