@@ -27,16 +27,20 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     argv = sys.argv[1:] if argv is None else list(argv)
-    # build only the chosen command's parser: importing every command (matplotlib, the evaluation code...)
-    # would slow the start-up of `stabilize`
-    chosen = [argv[0]] if argv and argv[0] in COMMANDS else list(COMMANDS)
-    modules = {}
-    for command in chosen:
-        module_name, help_text = COMMANDS[command]
-        modules[command] = importlib.import_module(f"stn_stab.cli.{module_name}")
-        modules[command].add_arguments(sub.add_parser(command, help=help_text))
+    # only the chosen command's module is imported and its arguments added: `stn-stab --help`, `--version` or a
+    # usage error list the commands from this table alone, and a command's module builds its parser without
+    # torch (each imports its work where it runs it)
+    chosen = argv[0] if argv and argv[0] in COMMANDS else None
+    module = None
+    for command, (module_name, help_text) in COMMANDS.items():
+        command_parser = sub.add_parser(command, help=help_text)
+        if command == chosen:
+            module = importlib.import_module(f"stn_stab.cli.{module_name}")
+            module.add_arguments(command_parser)
     args = parser.parse_args(argv)
-    return modules[args.command].run(args)
+    if module is None:  # parse_args exits first: without a known command, argparse reports the usage error
+        parser.error(f"unknown command {args.command!r}")
+    return module.run(args)
 
 
 def console_main() -> None:

@@ -8,7 +8,7 @@ from torch import Tensor, nn
 from stn_stab.geometry import axis_affine
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.planning.camera_path import chain_lags
-from stn_stab.synthesis.crop import crop_size
+from stn_stab.synthesis.crop import crop_offset, crop_size
 from stn_stab.synthesis.homography_warp import homography_warp
 from stn_stab.synthesis.integer_translate import integer_translate
 from stn_stab.synthesis.scale_clamp import scale_clamp
@@ -16,14 +16,6 @@ from stn_stab.synthesis.scale_clamp import scale_clamp
 SYNTHESES: List[str] = ["warp", "translate"]
 #: how the motion to the previous frames is obtained for planners that need several lags (Ch. 5/6)
 LAG_MOTIONS: List[str] = ["direct", "chained"]
-
-
-def crop_offset(height: int, width: int, ratio: float) -> Tuple[int, int, int, int]:
-    """``(top, left, out_h, out_w)`` of the centred border crop (same rounding as :func:`crop_size`)."""
-    out_h, out_w = crop_size(height, width, ratio, True)
-    top = int(ratio / 2.0 * height + 1e-9)
-    left = int(ratio / 2.0 * width + 1e-9)
-    return top, left, out_h, out_w
 
 
 class StabilizerModule(nn.Module):

@@ -9,17 +9,28 @@ The file holds the whole graph (localisation net, planner, smoother, synthesis) 
   Python, so ``T``, ``H`` and ``W`` become constants of the graph. Feed it windows of that shape.
 """
 
+from __future__ import annotations
+
 import argparse
 import os
 import sys
-from typing import List, Optional, Tuple
+from typing import TYPE_CHECKING, List, Optional, Tuple
 
-import torch
+from stn_stab.catalogue import (
+    DEFAULT_KEYFRAME_INTERVAL,
+    DEFAULT_LAG_MOTION,
+    DEFAULT_METHOD,
+    FILTERS,
+    LAG_MOTIONS,
+    METHODS,
+)
 
-from stn_stab.motion.estimator import MotionEstimator
-from stn_stab.stabilizer import StabilizerModule
-from stn_stab.catalogue import DEFAULT_KEYFRAME_INTERVAL, DEFAULT_LAG_MOTION, LAG_MOTIONS
-from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS, build_stabilizer, uses_full_frame
+if TYPE_CHECKING:
+    import torch
+
+    from stn_stab.stabilizer import StabilizerModule
+
+# torch and the stabiliser are imported where they are used: `export --help` loads neither
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,6 +62,8 @@ def export_scripted(path: str, method: str = DEFAULT_METHOD, filter_name: Option
     """Script the named stabiliser and save it to ``path`` (atomically). Returns the scripted module."""
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
                     keyframe_interval, still_camera)
+    import torch
+
     scripted = torch.jit.script(module)
     tmp = path + ".tmp"
     scripted.save(tmp)
@@ -75,6 +88,8 @@ def export_program(path: str, num_frames: int, height: int, width: int, method: 
         raise ValueError(f"--size must be at least 2x2, got {width}x{height}")
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
                     keyframe_interval, still_camera)
+    import torch
+
     example = torch.rand(num_frames, 3, height, width, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
         program = torch.export.export(module, (example,), strict=False)
@@ -90,6 +105,9 @@ def _build(path: str, method: str, filter_name: Optional[str], level: Optional[f
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):  # before the weights are loaded and the graph compiled
         raise FileNotFoundError(f"output folder does not exist: {folder}")
+    from stn_stab.motion.estimator import MotionEstimator
+    from stn_stab.systems import build_stabilizer, uses_full_frame
+
     estimator = MotionEstimator.pretrained(refine_iterations=refine_iterations, weights=weights,
                                            full_frame=uses_full_frame(method), keyframe_interval=keyframe_interval)
     module = build_stabilizer(method, filter_name, level, fps=fps, estimator=estimator, crop_ratio=crop_ratio,

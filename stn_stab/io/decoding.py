@@ -7,7 +7,6 @@ PyAV, numpy and OpenCV, so it can start before torch has loaded (the CLI's motio
 
 import itertools
 import math
-import numbers
 import os
 import warnings
 from fractions import Fraction
@@ -19,6 +18,7 @@ import cv2
 import numpy as np
 from av.video.reformatter import VideoReformatter
 
+from stn_stab.io.checks import check_int
 from stn_stab.io.errors import CorruptVideoError
 from stn_stab.io.probe import VideoInfo, ffmpeg_reason, open_input, probe_video, select_video_stream
 
@@ -44,15 +44,6 @@ class DecoderConfig(NamedTuple):
     shrink: int
     decode_threads: int
     max_frames: Optional[int]
-
-
-def check_int(name: str, value: object, minimum: int) -> int:
-    """``value`` as an int, if it is one (not a bool) and at least ``minimum``; else TypeError / ValueError."""
-    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
 
 
 class FrameDecoder:

@@ -12,16 +12,21 @@ The memory held is the budget (or the whole video, if smaller) whatever the vide
 
 import collections
 import threading
-from typing import TYPE_CHECKING, Deque, Iterator, Tuple
+from typing import TYPE_CHECKING, Any, Deque, Iterator, Protocol, Tuple
 
 import av
 
-from stn_stab.io.decoding import check_int
+from stn_stab.io.checks import check_int
 
 if TYPE_CHECKING:
     import numpy as np
 
-    from stn_stab.io.decoding import FrameDecoder
+
+class Replaying(Protocol):
+    """A decoder that replays a cache (:class:`stn_stab.io.decoding.FrameDecoder`; named by its use, not
+    imported: the decoder fills caches, so the cache module does not depend on it)."""
+
+    def replay(self, cache: Any) -> Iterator[Tuple["np.ndarray", int]]: ...
 
 
 def frame_bytes(frame: "av.VideoFrame") -> int:
@@ -106,11 +111,11 @@ class FrameCache:
     def __len__(self) -> int:
         return len(self._frames)
 
-    def can_replay(self, decoder: "FrameDecoder") -> bool:
+    def can_replay(self, decoder: Replaying) -> bool:
         """Whether :meth:`replay` can give ``decoder``'s images: always (the kept frames convert to any format)."""
         return True
 
-    def replay(self, decoder: "FrameDecoder") -> Iterator[Tuple["np.ndarray", int]]:
+    def replay(self, decoder: Replaying) -> Iterator[Tuple["np.ndarray", int]]:
         """``decoder``'s ``(image, pts)`` of the whole video again (:meth:`FrameDecoder.replay
         <stn_stab.io.decoding.FrameDecoder.replay>`); takes the kept frames."""
         return decoder.replay(self)

@@ -101,3 +101,11 @@ class BorderCrop(nn.Module):
 
     def extra_repr(self) -> str:
         return f"ratio={self.ratio}, even={self.even}"
+
+
+def crop_offset(height: int, width: int, ratio: float) -> Tuple[int, int, int, int]:
+    """``(top, left, out_h, out_w)`` of the centred border crop (same rounding as :func:`crop_size`)."""
+    out_h, out_w = crop_size(height, width, ratio, True)
+    top = int(ratio / 2.0 * height + 1e-9)
+    left = int(ratio / 2.0 * width + 1e-9)
+    return top, left, out_h, out_w

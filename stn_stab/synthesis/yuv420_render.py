@@ -27,7 +27,7 @@ import torch
 from torch import Tensor
 
 from stn_stab.geometry import axis_affine
-from stn_stab.stabilizer import crop_offset
+from stn_stab.synthesis.crop import crop_offset
 from stn_stab.synthesis.integer_translate import whole_pixel_shift
 
 #: x offset of chroma sample ``(0, 0)`` in luma pixels: 0 is H.264 / MPEG-2's default ("left") siting; the
@@ -131,7 +131,7 @@ def render_i420(packed: Tensor, stable_homo_cur: Tensor, synthesis: str, crop_ra
             (before the crop), as :meth:`StabilizerModule.plan` returns them.
         synthesis: ``"translate"`` (whole-pixel shifts of luma by the rounded translation) or ``"warp"``.
         crop_ratio: border crop ratio, as the module's ``crop_ratio``; the output size is
-            :func:`~stn_stab.stabilizer.crop_offset`'s, which is even.
+            :func:`~stn_stab.synthesis.crop.crop_offset`'s, which is even.
         black_level: luma outside the frame (16: limited range; 0: full range).
 
     Returns:
