@@ -182,8 +182,9 @@ def run_batch(inputs: List[str], out_dir: str, options: StabilizeOptions, jobs: 
     for report in reports:
         for text in report.warnings:
             print(f"stn-stab: warning: {report.input}: {text}", file=sys.stderr)
-        if report.error is not None:
-            print(f"stn-stab: error: {report.input}: {report.error}", file=sys.stderr)
+        if report.error is not None:  # most errors name the file already
+            named = report.error if report.error.startswith(report.input) else f"{report.input}: {report.error}"
+            print(f"stn-stab: error: {named}", file=sys.stderr)
     if options.progress:
         print(summary_table(reports))
     failed = [r for r in reports if not r.ok]
