@@ -16,12 +16,17 @@ import sys
 import warnings
 from typing import List, Optional
 
+from stn_stab.catalogue import DEFAULT_METHOD
 from stn_stab.cli._command import (
     EXIT_OK,
     run_reporting_errors,
 )
-from stn_stab.evaluation.runner import DEFAULT_METHODS, EvaluationSettings, evaluate_dataset, resolve_methods
 from stn_stab.io import VideoError
+
+#: stn_stab.evaluation.runner.DEFAULT_METHODS, for the parser without importing the evaluation (torch); a test
+#: keeps the two equal
+DEFAULT_METHODS = tuple(dict.fromkeys([DEFAULT_METHOD, "homography-filter", "translation-filter",
+                                       "similarity-filter", "translation-ewma", "homography-ma"]))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -66,6 +71,8 @@ def run(args: argparse.Namespace) -> int:
         of the stop signal (SIGTERM: 143).
     """
     def evaluate() -> dict:
+        from stn_stab.evaluation.runner import EvaluationSettings, evaluate_dataset, resolve_methods
+
         settings = EvaluationSettings(
             dataset=args.dataset, out=args.out, methods=resolve_methods(list(args.methods)), peers=args.peers,
             max_videos=args.max_videos, threads=args.threads, in_process=args.in_process,

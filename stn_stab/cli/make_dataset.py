@@ -12,16 +12,24 @@ stopped by SIGTERM / SIGHUP (its temporary files deleted, as for Ctrl-C). Inputs
 read; on any error nothing of the dataset is left behind.
 """
 
+from __future__ import annotations
+
 import argparse
 import math
 import sys
-from typing import List, Optional, Tuple
+from typing import TYPE_CHECKING, List, Optional, Tuple
 
 from stn_stab.cli._command import (
     run_reporting_errors,
 )
-from stn_stab.data.dataset import PROCEDURAL_PATTERN, DatasetError, DatasetVideo, make_dataset
 from stn_stab.io.errors import VideoError
+
+if TYPE_CHECKING:
+    from stn_stab.data.dataset import DatasetVideo
+
+#: stn_stab.data.dataset.PROCEDURAL_PATTERN, for the help without importing the dataset code (torch); a test
+#: keeps the two equal
+PROCEDURAL_PATTERN = ("pan", "pan", "static")
 
 
 def _size(text: str) -> Tuple[int, int]:
@@ -77,6 +85,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check_args(args: argparse.Namespace) -> None:
+    from stn_stab.data.dataset import DatasetError
+
     for flag, value in (("--max-angle", args.max_angle), ("--max-shift", args.max_shift),
                         ("--max-scale", args.max_scale)):
         if not (math.isfinite(value) and value >= 0.0):
@@ -110,6 +120,8 @@ def _check_args(args: argparse.Namespace) -> None:
 
 def build(args: argparse.Namespace) -> List[DatasetVideo]:
     """Make the dataset described by the namespace of :func:`add_arguments`."""
+    from stn_stab.data.dataset import make_dataset
+
     _check_args(args)
     return make_dataset(
         args.out, args.stable, categories=args.category, static=args.static, procedural=args.procedural,
@@ -127,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
         The exit code: 0, 2 (bad input or arguments), 1 (internal error), 130 (interrupted) or 128 + the number
         of the stop signal (SIGTERM: 143).
     """
+    from stn_stab.data.dataset import DatasetError  # torch: imported once the command runs, not for --help
+
     videos, code = run_reporting_errors(lambda: build(args), (VideoError, DatasetError, OSError, ValueError),
                                         args.debug, "interrupted; no dataset written")
     if videos is None:

@@ -11,24 +11,34 @@ internal error (one line; ``--debug`` shows the traceback), 130 interrupted (Ctr
 stopped by SIGTERM / SIGHUP (its temporary files deleted, as for Ctrl-C).
 """
 
+from __future__ import annotations
+
 import argparse
 import math
 import os
 import sys
-from typing import List, Optional
-
-from tqdm import tqdm
+from typing import TYPE_CHECKING, List, Optional
 
 from stn_stab.cli._command import (
     one_line,
     run_reporting_errors,
 )
 from stn_stab.io import VideoError
-from stn_stab.motion.estimator import MotionEstimator
-from stn_stab.selection.candidates import SELECTION_SYSTEMS, table_7_1_candidates
-from stn_stab.selection.ranking import DEFAULT_ALPHA
-from stn_stab.selection.report import summarize_dataset, summarize_video, write_report
-from stn_stab.selection.sweep import SSIM_MODES, VideoSweep, sweep_video
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
+
+    from stn_stab.motion.estimator import MotionEstimator
+    from stn_stab.selection.sweep import VideoSweep
+
+# the selection code (torch) is imported where it runs: `select-filter --help` loads none of it. Its constants
+# for the parser, kept equal to stn_stab.selection's by a test:
+#: stn_stab.selection.candidates.SELECTION_SYSTEMS
+SELECTION_SYSTEMS = ("translation-filter", "homography-filter")
+#: stn_stab.selection.auto_select.DEFAULT_ALPHA
+DEFAULT_ALPHA = 0.01
+#: stn_stab.selection.sweep.SSIM_MODES
+SSIM_MODES = ("picks", "all", "none")
 
 DEFAULT_OUT = "select_filter_report"
 MOTIONS = ("estimated", "true")
@@ -103,6 +113,8 @@ def _check_args(args: argparse.Namespace) -> List[str]:
 
 
 def _load_estimator(args: argparse.Namespace) -> MotionEstimator:
+    from stn_stab.motion.estimator import MotionEstimator
+
     try:
         return MotionEstimator.pretrained(refine_iterations=args.refine, weights=args.weights)
     except (FileNotFoundError, ValueError) as err:
@@ -115,6 +127,8 @@ def _load_estimator(args: argparse.Namespace) -> MotionEstimator:
 def _video_sweep(video, args: argparse.Namespace, systems: List[str], estimator: MotionEstimator,
                  bar: tqdm) -> VideoSweep:
     from stn_stab.data.dataset import read_params
+    from stn_stab.selection.candidates import table_7_1_candidates
+    from stn_stab.selection.sweep import sweep_video
 
     prev_homo_cur = None
     if args.motion == "true":
@@ -134,7 +148,11 @@ def select_filter(args: argparse.Namespace) -> dict:
         SelectFilterError, VideoError, OSError, ValueError: bad arguments or dataset; nothing is written then.
     """
     systems = _check_args(args)
+    from tqdm import tqdm
+
     from stn_stab.data.dataset import load_dataset
+    from stn_stab.selection.candidates import table_7_1_candidates
+    from stn_stab.selection.report import summarize_dataset, summarize_video, write_report
 
     videos = load_dataset(args.dataset)
     if not videos:

@@ -28,12 +28,14 @@ from stn_stab.catalogue import (
 )
 from stn_stab.cli._command import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, run_reporting_errors
 from stn_stab.io.errors import VideoError
-from stn_stab.motion_input import MOTION_BATCH_FRAMES, MotionInput
 from stn_stab.pipeline.errors import StabilizeError
 from stn_stab.pipeline.options import DEFAULT_FRAME_CACHE_MB, MIN_SIZE, StabilizeOptions, frame_cache_bytes
 
 __all__ = ["MIN_SIZE", "StabilizeError", "add_arguments", "main", "options_from_args", "run", "run_options"]
 
+#: stn_stab.motion_input.MOTION_BATCH_FRAMES, for the help: the parser is built without importing the decoders
+#: (PyAV, OpenCV), which only a run needs; a test keeps the two equal
+MOTION_BATCH_FRAMES = 32
 IMPORT_SWITCH_INTERVAL_S = 0.0002  # GIL switch interval while torch loads beside the decoding thread
 USER_ERRORS = (VideoError, StabilizeError, OSError, ValueError)
 
@@ -129,6 +131,8 @@ def run_options(input: str, output: str, options: StabilizeOptions, debug: bool 
     """
     def stabilize():
         options.validate()  # bad options fail at once, before any decoding or torch
+        from stn_stab.motion_input import MotionInput  # the decoders (PyAV, OpenCV), not torch
+
         # the motion pass's decoding starts first, in a thread, and runs while torch loads
         motion_input = MotionInput.start(input, cache_bytes=frame_cache_bytes(options))
         try:

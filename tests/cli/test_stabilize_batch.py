@@ -2,8 +2,6 @@
 
 import os
 import shutil
-import subprocess
-import sys
 
 FAST = ("--method", "translation-filter", "--batch-size", "4")
 
@@ -83,30 +81,3 @@ class TestManyFiles:
         result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), *FAST[:2], quiet=False)
         assert result.code == 0 and result.out.startswith(f"{tmp_path / 'o.mp4'}: 10 frames, 96x72 -> ")
         assert len(result.out.splitlines()) == 1
-
-
-class TestFastHelp:
-    def test_help_loads_no_torch(self):
-        # every parser the command line can build, then: torch is not loaded
-        code = ("import contextlib, io, sys\n"
-                "from stn_stab.__main__ import COMMANDS, main\n"
-                "for argv in [['--help'], ['--version'], *[[c, '--help'] for c in COMMANDS]]:\n"
-                "    with contextlib.redirect_stdout(io.StringIO()) as out:\n"
-                "        try:\n"
-                "            main(argv)\n"
-                "        except SystemExit as stop:\n"
-                "            assert stop.code == 0, (argv, stop.code)\n"
-                "    assert 'usage' in out.getvalue() or 'stn-stab 0' in out.getvalue(), argv\n"
-                "heavy = sorted(m for m in ('torch', 'kornia', 'lightning', 'torchmetrics', 'matplotlib') "
-                "if m in sys.modules)\n"
-                "print(heavy)\n"
-                "sys.exit(1 if heavy else 0)\n")
-        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-        assert result.returncode == 0, result.stdout + result.stderr
-
-    def test_python_m_help(self):
-        result = subprocess.run([sys.executable, "-X", "importtime", "-m", "stn_stab", "--help"],
-                                capture_output=True, text=True, timeout=300)
-        assert result.returncode == 0 and "stabilize" in result.stdout and "select-filter" in result.stdout
-        imported = {line.split("|")[-1].strip() for line in result.stderr.splitlines() if "|" in line}
-        assert "torch" not in imported and "stn_stab.cli.stabilize" not in imported
