@@ -7,18 +7,17 @@ import threading
 import warnings
 from typing import Callable, Dict, Iterator, Optional, Tuple, Type, TypeVar
 
+from stn_stab.pipeline.errors import one_line
+
+__all__ = ["EXIT_BAD_INPUT", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "EXIT_OK", "STOP_SIGNALS", "Terminated", "one_line",
+           "run_reporting_errors", "stop_signals_raise"]
+
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 #: signals that stop a command as Ctrl-C does (cleaning up its temporary files) instead of killing it outright
 STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
 
 T = TypeVar("T")
-
-
-def one_line(err: object) -> str:
-    """The message of an exception or warning on one line (its type name when it has none)."""
-    text = " ".join(str(err).split())
-    return text if text else type(err).__name__
 
 
 class Terminated(BaseException):
