@@ -13,7 +13,8 @@ from stn_stab.geometry import axis_affine
 from stn_stab.io.memory import release_free_memory
 from stn_stab.motion.estimator import MotionEstimator, sanitize_homographies, usable_homographies
 from stn_stab.motion.keyframes import consecutive_from_keyframes, keyframe_lag
-from stn_stab.stabilizer import StabilizerModule, crop_offset
+from stn_stab.stabilizer import StabilizerModule
+from stn_stab.synthesis.crop import crop_offset
 from stn_stab.synthesis.opencv_warp import warp_perspective_uint8
 from stn_stab.synthesis.yuv420_render import render_i420
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from stn_stab.stabilizer import crop_offset
+from stn_stab.synthesis.crop import crop_offset
 from stn_stab.synthesis.integer_translate import integer_translate
 from stn_stab.synthesis.opencv_warp import warp_perspective_uint8
 from stn_stab.synthesis.yuv420_render import chroma_homography, render_i420, split_i420
