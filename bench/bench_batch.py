@@ -13,7 +13,8 @@ user waits for it:
 
 All use the CLI default system and every core (FFmpeg: ``-threads`` = the core count). Run::
 
-    PYTHONPATH=. python bench/bench_batch.py [--clips 20] [--frames 120] [--size 160x130] [--out FILE.json]
+    PYTHONPATH=. python bench/bench_batch.py [--clips 20] [--frames 120] [--size 160x130] [--jobs 2]
+        [--out FILE.json]
 """
 
 import argparse
@@ -56,6 +57,7 @@ def main() -> None:
     parser.add_argument("--clips", type=int, default=20)
     parser.add_argument("--frames", type=int, default=120)
     parser.add_argument("--size", default="160x130", help="WxH")
+    parser.add_argument("--jobs", type=int, default=2, help="also time one run with --jobs N (0: not)")
     parser.add_argument("--out", default=None, help="also write the results to this .json")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
@@ -69,12 +71,17 @@ def main() -> None:
         clips = make_clips(clips_dir, args.clips, args.frames, width, height)
         seconds = results["seconds"]
         seconds["ours, one run"] = ours([clips_dir, "-o", os.path.join(tmp, "batch")], threads)
-        seconds["ours, one run, --jobs 2"] = ours([clips_dir, "-o", os.path.join(tmp, "jobs"), "--jobs", "2"],
-                                                  threads)
+        print(f"ours, one run: {seconds['ours, one run']:.1f} s", flush=True)
+        if args.jobs:
+            seconds[f"ours, one run, --jobs {args.jobs}"] = ours(
+                [clips_dir, "-o", os.path.join(tmp, "jobs"), "--jobs", str(args.jobs)], threads)
+            print(f"ours, one run, --jobs {args.jobs}: {seconds[f'ours, one run, --jobs {args.jobs}']:.1f} s",
+                  flush=True)
         start = time.perf_counter()
         for clip in clips:
             ours([clip, "-o", os.path.join(tmp, "single_" + os.path.basename(clip))], threads)
         seconds["ours, a run per clip"] = time.perf_counter() - start
+        print(f"ours, a run per clip: {seconds['ours, a run per clip']:.1f} s", flush=True)
         if ffmpeg is not None:
             total = 0.0
             for clip in clips:
