@@ -29,9 +29,9 @@ from typing import Iterator, Optional, Tuple
 import torch
 from torch import Tensor
 
+from stn_stab.catalogue import DEFAULT_KEYFRAME_INTERVAL, DEFAULT_LAG_MOTION
 from stn_stab.motion.estimator import MotionEstimator
 from stn_stab.stabilizer import StabilizerModule
-from stn_stab.system_names import DEFAULT_KEYFRAME_INTERVAL, DEFAULT_LAG_MOTION
 from stn_stab.systems import DEFAULT_METHOD, build_stabilizer, uses_full_frame
 
 __all__ = ["build_for_export", "example_video", "export_onnx", "export_program", "export_torchscript"]

@@ -12,16 +12,27 @@ The file holds the whole graph (localisation net, planner, smoother, synthesis) 
 The export functions live in :mod:`stn_stab.export`; this module parses the command line.
 """
 
+from __future__ import annotations
+
 import argparse
 import sys
-from typing import List, Optional, Tuple
+from typing import TYPE_CHECKING, List, Optional, Tuple
 
-import torch
+from stn_stab.catalogue import (
+    DEFAULT_KEYFRAME_INTERVAL,
+    DEFAULT_LAG_MOTION,
+    DEFAULT_METHOD,
+    FILTERS,
+    LAG_MOTIONS,
+    METHODS,
+)
 
-from stn_stab import export as library_export
-from stn_stab.stabilizer import StabilizerModule
-from stn_stab.system_names import DEFAULT_KEYFRAME_INTERVAL, DEFAULT_LAG_MOTION, LAG_MOTIONS
-from stn_stab.systems import DEFAULT_METHOD, FILTERS, METHODS
+if TYPE_CHECKING:
+    import torch
+
+    from stn_stab.stabilizer import StabilizerModule
+
+# torch and the stabiliser are imported where they are used: `export --help` loads neither
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,6 +64,8 @@ def export_scripted(path: str, method: str = DEFAULT_METHOD, filter_name: Option
     """Script the named stabiliser and save it to ``path`` (atomically). Returns the scripted module."""
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
                     keyframe_interval, still_camera)
+    from stn_stab import export as library_export
+
     return library_export.export_torchscript(module, path)
 
 
@@ -70,6 +83,8 @@ def export_program(path: str, num_frames: int, height: int, width: int, method: 
     _check_shape(num_frames, height, width)
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
                     keyframe_interval, still_camera)
+    from stn_stab import export as library_export
+
     return library_export.export_program(module, path, (num_frames, height, width))
 
 
@@ -82,6 +97,8 @@ def export_onnx(path: str, num_frames: int, height: int, width: int, method: str
     _check_shape(num_frames, height, width)
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
                     keyframe_interval, still_camera)
+    from stn_stab import export as library_export
+
     library_export.export_onnx(module, path, (num_frames, height, width))
 
 
@@ -95,6 +112,8 @@ def _check_shape(num_frames: int, height: int, width: int) -> None:
 def _build(path: str, method: str, filter_name: Optional[str], level: Optional[float], fps: float,
            crop_ratio: float, refine_iterations: int, weights: Optional[str], lag_motion: str,
            keyframe_interval: int, still_camera: str) -> StabilizerModule:
+    from stn_stab import export as library_export
+
     library_export._check_folder(path)  # before the weights are loaded and the graph compiled
     return library_export.build_for_export(fps, method, filter_name, level, crop_ratio, refine_iterations, weights,
                                            lag_motion, keyframe_interval, still_camera)

@@ -15,17 +15,16 @@ that, so the peak memory does not grow with the length.
 import collections
 import math
 import threading
-from typing import TYPE_CHECKING, Deque, Iterator, Optional, Tuple
+from typing import TYPE_CHECKING, Any, Deque, Iterator, Optional, Protocol, Tuple
 
 import av
 import av.error
 
-from stn_stab.io.decoding import check_int
+from stn_stab.io.checks import check_int
 
 if TYPE_CHECKING:
     import numpy as np
 
-    from stn_stab.io.decoding import FrameDecoder
     from stn_stab.io.probe import VideoInfo
 
 
@@ -77,6 +76,13 @@ def frame_cache_budget(info: "VideoInfo", max_bytes: int, seconds: float = DEFAU
     # row padding: FFmpeg pads each row of each plane (up to 64 bytes; much of a small frame's size)
     padding = size // 16 + 3 * 64 * info.height + 4096
     return min(max_bytes, frames * (size + padding))
+
+
+class Replaying(Protocol):
+    """A decoder that replays a cache (:class:`stn_stab.io.decoding.FrameDecoder`; named by its use, not
+    imported: the decoder fills caches, so the cache module does not depend on it)."""
+
+    def replay(self, cache: Any) -> Iterator[Tuple["np.ndarray", int]]: ...
 
 
 def frame_bytes(frame: "av.VideoFrame") -> int:
@@ -161,11 +167,11 @@ class FrameCache:
     def __len__(self) -> int:
         return len(self._frames)
 
-    def can_replay(self, decoder: "FrameDecoder") -> bool:
+    def can_replay(self, decoder: Replaying) -> bool:
         """Whether :meth:`replay` can give ``decoder``'s images: always (the kept frames convert to any format)."""
         return True
 
-    def replay(self, decoder: "FrameDecoder") -> Iterator[Tuple["np.ndarray", int]]:
+    def replay(self, decoder: Replaying) -> Iterator[Tuple["np.ndarray", int]]:
         """``decoder``'s ``(image, pts)`` of the whole video again (:meth:`FrameDecoder.replay
         <stn_stab.io.decoding.FrameDecoder.replay>`); takes the kept frames."""
         return decoder.replay(self)
