@@ -15,7 +15,11 @@ from stn_stab.motion.full_frame import (
 )
 from stn_stab.motion.keyframes import consecutive_from_keyframes, keyframe_lags
 from stn_stab.motion.localization import LocalizationNet, crop_normalized_to_frame_pixels, prepare_frames
-from stn_stab.motion.refine import dominant_motion_refine, lucas_kanade_refine
+from stn_stab.motion.refine import (
+    check_loss,
+    dominant_motion_refine_with_confidence,
+    lucas_kanade_refine_with_confidence,
+)
 from stn_stab.system_names import DEFAULT_KEYFRAME_INTERVAL
 
 
@@ -76,6 +80,15 @@ class MotionEstimator(nn.Module):
             is estimated against keyframes ``0, K, 2K, ...`` and composed back
             (:mod:`stn_stab.motion.keyframes`), so that estimation errors add up over keyframes only.
             1: every frame against the previous one, as the thesis does. Other lags are always direct.
+        loss: the M-estimator of the Gauss-Newton refinement's per-pixel IRLS weights
+            (:func:`stn_stab.motion.refine.robust_weights`): ``"huber"`` (a fixed threshold), ``"tukey"`` or
+            ``"geman_mcclure"`` (redescending, with the pair's own MAD scale: pixels of objects that move on
+            their own stop pulling once the estimate is near the background's motion).
+
+    Confidence: :meth:`forward_with_confidence` and :meth:`estimate_pairs_with_confidence` also return, per
+    frame pair, the share of the refinement's pixels whose photometric residual at the estimate is small (in
+    ``[0, 1]``; 1 when no refinement runs). A moving object lowers it by about its share of the frame; a wrong
+    or diverged estimate, a cut or a flash lowers it much more. Planners may lower such a frame's weight.
     """
 
     refine_iterations: int
@@ -84,10 +97,11 @@ class MotionEstimator(nn.Module):
     lk_coarse_iterations: int
     full_frame: bool
     keyframe_interval: int
+    loss: str
 
     def __init__(self, localization: LocalizationNet, refine_iterations: int = 0, batch_size: int = 16,
                  lk_iterations: int = 1, lk_coarse_iterations: int = 3, full_frame: bool = False,
-                 keyframe_interval: int = 1) -> None:
+                 keyframe_interval: int = 1, loss: str = "huber") -> None:
         super().__init__()
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -96,6 +110,7 @@ class MotionEstimator(nn.Module):
         if refine_iterations < 0 or lk_iterations < 0 or lk_coarse_iterations < 0:
             raise ValueError("iteration counts must be >= 0, got "
                              f"{refine_iterations}, {lk_iterations}, {lk_coarse_iterations}")
+        check_loss(loss)
         self.localization = localization
         self.refine_iterations = refine_iterations
         self.batch_size = batch_size
@@ -103,14 +118,16 @@ class MotionEstimator(nn.Module):
         self.lk_coarse_iterations = lk_coarse_iterations
         self.full_frame = full_frame
         self.keyframe_interval = keyframe_interval
+        self.loss = loss
 
     @classmethod
     def pretrained(cls, refine_iterations: int = 0, batch_size: int = 16, weights: Optional[str] = None,
                    lk_iterations: int = 1, lk_coarse_iterations: int = 3,
-                   full_frame: bool = False, keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL) -> "MotionEstimator":
+                   full_frame: bool = False, keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL,
+                   loss: str = "huber") -> "MotionEstimator":
         """The estimator with the weights shipped inside the package (no download), keyframe-anchored by default."""
         return cls(load_localization(weights), refine_iterations, batch_size, lk_iterations, lk_coarse_iterations,
-                   full_frame, keyframe_interval)
+                   full_frame, keyframe_interval, loss)
 
     def prepare(self, frames: Tensor) -> Tensor:
         """Prepared frames ``(T, 1, h, w)`` for frames ``(T, C, H, W)``; prepare once, pair many times.
@@ -126,7 +143,13 @@ class MotionEstimator(nn.Module):
 
         In the normalised coordinates of the network crop, or with ``full_frame`` of the whole frame.
         """
+        return self.estimate_pairs_with_confidence(ref_prepared, cur_prepared)[0]
+
+    @torch.jit.export
+    def estimate_pairs_with_confidence(self, ref_prepared: Tensor, cur_prepared: Tensor) -> Tuple[Tensor, Tensor]:
+        """:meth:`estimate_pairs` and each pair's confidence ``(N,)`` in ``[0, 1]`` (see the class docstring)."""
         out: List[Tensor] = []
+        confidences: List[Tensor] = []
         for start in range(0, ref_prepared.shape[0], self.batch_size):
             stop = start + self.batch_size
             ref, cur = ref_prepared[start:stop], cur_prepared[start:stop]
@@ -135,16 +158,20 @@ class MotionEstimator(nn.Module):
                 cur_net, cur_full = unpack_prepared(cur)
                 homo = self.localization.estimate(ref_net, cur_net, self.refine_iterations)
                 homo = crop_to_full_normalized(homo, ref_full.shape[-2], ref_full.shape[-1])
+                confidence = torch.ones(homo.shape[0], dtype=homo.dtype, device=homo.device)
                 if self.lk_iterations + self.lk_coarse_iterations > 0:
-                    homo = dominant_motion_refine(ref_full, cur_full, homo, self.lk_iterations,
-                                                  self.lk_coarse_iterations)
+                    homo, confidence = dominant_motion_refine_with_confidence(
+                        ref_full, cur_full, homo, self.lk_iterations, self.lk_coarse_iterations, loss=self.loss)
             else:
                 homo = self.localization.estimate(ref, cur, self.refine_iterations)
-                homo = lucas_kanade_refine(ref, cur, homo, self.lk_iterations, self.lk_coarse_iterations)
+                homo, confidence = lucas_kanade_refine_with_confidence(
+                    ref, cur, homo, self.lk_iterations, self.lk_coarse_iterations, loss=self.loss)
             out.append(homo)
+            confidences.append(confidence)
         if len(out) == 0:
-            return torch.zeros(0, 3, 3, dtype=ref_prepared.dtype, device=ref_prepared.device)
-        return torch.cat(out, dim=0)
+            return (torch.zeros(0, 3, 3, dtype=ref_prepared.dtype, device=ref_prepared.device),
+                    torch.zeros(0, dtype=ref_prepared.dtype, device=ref_prepared.device))
+        return torch.cat(out, dim=0), torch.cat(confidences, dim=0)
 
     def to_pixels(self, homo_norm: Tensor, height: int, width: int) -> Tensor:
         """:meth:`estimate_pairs`'s normalised homographies ``(N, 3, 3)`` to frame pixel coordinates."""
@@ -199,23 +226,46 @@ class MotionEstimator(nn.Module):
 
     def forward(self, frames: Tensor) -> Tensor:
         """Frame-to-frame homographies ``prev_homo_cur`` ``(T - 1, 3, 3)`` for frames ``(T, 3, H, W)``."""
+        return self.forward_with_confidence(frames)[0]
+
+    @torch.jit.export
+    def forward_with_confidence(self, frames: Tensor) -> Tuple[Tensor, Tensor]:
+        """:meth:`forward` and a confidence ``(T - 1,)`` in ``[0, 1]`` per frame pair (see the class docstring).
+
+        With keyframes, pair ``t`` (frames ``t``, ``t + 1``) is composed from the estimates of frames ``t`` and
+        ``t + 1`` against their keyframe; its confidence is the lower of the two (the second alone where frame
+        ``t`` is that keyframe).
+        """
         _check_frames(frames)
         height, width = frames.shape[-2], frames.shape[-1]
         prepared = self.prepare(frames)
         if self.keyframe_interval > 1:
-            return self._keyframe_motion(prepared, height, width)[1:]
-        homo = self.estimate_pairs(prepared[:-1], prepared[1:])
-        return self.to_pixels(homo, height, width)
+            prev_homo_cur, confidence = self._keyframe_motion_with_confidence(prepared, height, width)
+            return prev_homo_cur[1:], confidence[1:]
+        homo, confidence = self.estimate_pairs_with_confidence(prepared[:-1], prepared[1:])
+        return self.to_pixels(homo, height, width), confidence
 
     def _keyframe_motion(self, prepared: Tensor, height: int, width: int) -> Tensor:
         """``prev_homo_cur`` ``(T, 3, 3)`` (identity first) estimated against keyframes."""
+        return self._keyframe_motion_with_confidence(prepared, height, width)[0]
+
+    def _keyframe_motion_with_confidence(self, prepared: Tensor, height: int, width: int) -> Tuple[Tensor, Tensor]:
+        """``prev_homo_cur`` ``(T, 3, 3)`` (identity first) estimated against keyframes, and ``(T,)`` confidences."""
         num = prepared.shape[0]
         lags = keyframe_lags(num, self.keyframe_interval)
         cur = torch.arange(1, num, device=prepared.device)
         ref = cur - torch.tensor(lags[1:], dtype=torch.long, device=prepared.device)
-        homo = self.to_pixels(self.estimate_pairs(prepared[ref], prepared[cur]), height, width)
+        homo, key_confidence = self.estimate_pairs_with_confidence(prepared[ref], prepared[cur])
+        homo = self.to_pixels(homo, height, width)
         eye = torch.eye(3, dtype=homo.dtype, device=homo.device).unsqueeze(0)
-        return consecutive_from_keyframes(torch.cat([eye, homo], 0), self.keyframe_interval)
+        one = torch.ones(1, dtype=key_confidence.dtype, device=key_confidence.device)
+        key_confidence = torch.cat([one, key_confidence], 0)
+        # frame t - 1 is t's keyframe (frame 0 and each frame after a keyframe): t's own estimate alone
+        index = torch.arange(num, device=prepared.device)
+        segment_start = (index == 0) | ((index - 1) % self.keyframe_interval == 0)
+        previous = torch.cat([one, key_confidence[:-1]], 0)
+        confidence = torch.where(segment_start, key_confidence, torch.minimum(previous, key_confidence))
+        return consecutive_from_keyframes(torch.cat([eye, homo], 0), self.keyframe_interval), confidence
 
 
 def _check_frames(frames: Tensor) -> None:

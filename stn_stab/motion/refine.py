@@ -31,9 +31,47 @@ def _gradients(images: Tensor) -> Tuple[Tensor, Tensor]:
     return gx, gy
 
 
+LOSSES = ("huber", "tukey", "geman_mcclure")
+
+
+def check_loss(loss: str) -> None:
+    if loss != "huber" and loss != "tukey" and loss != "geman_mcclure":
+        raise ValueError("loss must be one of huber, tukey, geman_mcclure, got " + loss)
+
+
+def robust_weights(residual: Tensor, inside: Tensor, loss: str, huber: float, tukey_c: float = 4.685) -> Tensor:
+    """IRLS weights ``(B, N)`` of residuals ``(B, N)`` for an M-estimator (1 = plain least squares).
+
+    * ``"huber"``: ``min(1, huber / |r|)``, a fixed threshold in the images' units; outliers keep an influence
+      that grows with ``|r|``, so a large, textured moving object still pulls;
+    * ``"tukey"``: the biweight ``(1 - (r / c)^2)^2`` for ``|r| < c``, else 0, with ``c = tukey_c * s`` and
+      ``s = 1.4826 * median(|r|)`` over the overlap (the MAD scale of the pair, at least ``huber / 4``): pixels
+      far off the current motion get no weight at all, the standard 95 %-efficient choice;
+    * ``"geman_mcclure"``: ``1 / (1 + (r / s')^2)^2`` with ``s' = 2 s``: redescending without a hard cut.
+
+    ``inside`` ``(B, N)`` (1 where the warp samples inside the image) masks the weights and the scale.
+    Differentiable in the residuals (the median passes its gradient to one residual).
+    """
+    abs_r = residual.abs()
+    if loss == "huber":
+        return torch.where(abs_r <= huber, torch.ones_like(abs_r), huber / abs_r.clamp_min(1e-12)) * inside
+    # the scale from the overlap's pixels only (NaN elsewhere); no overlap at all: the floor
+    masked = torch.where(inside > 0, abs_r, torch.full_like(abs_r, float("nan")))
+    median = torch.nan_to_num(torch.nanmedian(masked, dim=1, keepdim=True).values, nan=0.0)
+    scale = (1.4826 * median).clamp_min(0.25 * huber)
+    if loss == "tukey":
+        u = abs_r / (tukey_c * scale)
+        weight = torch.where(u < 1.0, (1.0 - u * u) ** 2, torch.zeros_like(u))
+    else:
+        u = abs_r / (2.0 * scale)
+        weight = 1.0 / (1.0 + u * u) ** 2
+    return weight * inside
+
+
 def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor, iterations: int,
                   huber: float, damping: float, margin: int, cost_clip: float = 0.0,
-                  starts: int = 1, stride: int = 1) -> Tuple[Tensor, Tensor]:
+                  starts: int = 1, stride: int = 1, loss: str = "huber",
+                  inlier_px: float = 0.5) -> Tuple[Tensor, Tensor, Tensor]:
     """Refine ``ref_homo_cur_norm`` ``(B, 3, 3)`` by Gauss-Newton on the photometric error.
 
     Args:
@@ -50,9 +88,13 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
             start-major; the images are smoothed once and shared by all of them.
         stride: use every ``stride``-th pixel of every ``stride``-th row (sampled from the full-resolution,
             smoothed images): 8 parameters need far fewer than the ~25,000 pixels of a whole 120 px frame.
+        loss: the M-estimator of the per-pixel IRLS weights (:func:`robust_weights`).
+        inlier_px: residual (images' units) below which a pixel counts as an inlier in the confidence.
 
     Returns:
-        ``(B, 3, 3)`` refined ``ref_homo_cur_norm`` and its cost ``(B,)``.
+        ``(B, 3, 3)`` refined ``ref_homo_cur_norm``, its cost ``(B,)`` and its confidence ``(B,)``: the share of
+        the overlap's pixels whose residual is below ``inlier_px`` (at the refined estimate when ``cost_clip``
+        > 0, else at the last step's start; 1 when there were no steps).
     """
     height, width = ref_prepared.shape[-2], ref_prepared.shape[-1]
     ref = _smooth(ref_prepared)
@@ -75,6 +117,7 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
     cur_homo_ref = cur_homo_ref / cur_homo_ref[:, 2:3, 2:3]
     eye8 = torch.eye(8, dtype=dtype, device=device)
     cost = torch.zeros(ref.shape[0], dtype=dtype, device=device)
+    confidence = torch.ones(ref.shape[0], dtype=dtype, device=device)
     steps = iterations + 1 if cost_clip > 0.0 else iterations
     for it in range(steps):
         scoring = it == iterations
@@ -93,10 +136,13 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         value = warped[:, 0]
         inside = ((xp >= 0) & (xp <= width - 1) & (yp >= 0) & (yp <= height - 1)).to(dtype)
         residual = value - target
+        abs_r = residual.abs()
+        overlap = inside.sum(dim=1).clamp_min(1.0)
+        confidence = ((abs_r < inlier_px).to(dtype) * inside).sum(dim=1) / overlap
         if scoring:
             # the last pass only scores the refined estimate
-            clipped = residual.abs().clamp(max=cost_clip)
-            cost = (clipped * clipped * inside).sum(dim=1) / inside.sum(dim=1).clamp_min(1.0)
+            clipped = abs_r.clamp(max=cost_clip)
+            cost = (clipped * clipped * inside).sum(dim=1) / overlap
             break
         wgx, wgy = warped[:, 1], warped[:, 2]
         uw = u * iw
@@ -106,9 +152,7 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         radial = wgx * xp + wgy * yp
         jac_t = torch.stack([wgx * uw, wgx * vw, wgx * iw, wgy * uw, wgy * vw, wgy * iw,
                              -radial * uw, -radial * vw], dim=1)                   # (B, 8, N)
-        abs_r = residual.abs()
-        robust = torch.where(abs_r <= huber, torch.ones_like(abs_r), huber / abs_r.clamp_min(1e-12))
-        weight = robust * inside
+        weight = robust_weights(residual, inside, loss, huber)
         jw_t = jac_t * weight[:, None, :]
         normal = jw_t @ jac_t.transpose(1, 2)                                      # (B, 8, 8)
         rhs = -(jw_t @ residual[..., None])                                       # (B, 8, 1)
@@ -117,7 +161,7 @@ def _gauss_newton(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm:
         step = torch.linalg.solve(normal, rhs).squeeze(-1)
         delta = torch.cat([step, torch.zeros_like(step[:, :1])], dim=1).reshape(-1, 3, 3)
         cur_homo_ref = cur_homo_ref + delta
-    return norm_from_pix @ torch.linalg.inv(cur_homo_ref) @ pix_from_norm, cost
+    return norm_from_pix @ torch.linalg.inv(cur_homo_ref) @ pix_from_norm, cost, confidence
 
 
 def _pixel_grid(ref: Tensor, margin: int, stride: int) -> Tuple[Tensor, Tensor, int, int]:
@@ -135,7 +179,7 @@ def _pixel_grid(ref: Tensor, margin: int, stride: int) -> Tuple[Tensor, Tensor, 
 def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor,
                         iterations: int = 1, coarse_iterations: int = 3, huber: float = 0.5,
                         damping: float = 1e-3, margin: int = 4, max_shift: float = 0.1,
-                        fine_stride: int = 2, coarse_stride: int = 2) -> Tensor:
+                        fine_stride: int = 2, coarse_stride: int = 2, loss: str = "huber") -> Tensor:
     """Refine ``ref_homo_cur_norm`` ``(B, 3, 3)`` by Gauss-Newton on the photometric error, coarse to fine.
 
     Args:
@@ -156,26 +200,51 @@ def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur
         coarse_stride: the same for the half-resolution steps. 2 measured 0.401 / 0.710 / 0.498 / 0.434 px on
             600 other skimage pairs per condition (seed 1), against 0.400 / 0.714 / 0.498 / 0.425 px with every
             pixel, and took 35 % less of the refinement's time (batches of 32 pairs, 2 cores).
+        loss: the M-estimator of the IRLS weights, ``"huber"``, ``"tukey"`` or ``"geman_mcclure"``
+            (:func:`robust_weights`).
 
     Returns:
         ``(B, 3, 3)`` refined ``ref_homo_cur_norm``.
     """
+    return lucas_kanade_refine_with_confidence(ref_prepared, cur_prepared, ref_homo_cur_norm, iterations,
+                                               coarse_iterations, huber, damping, margin, max_shift, fine_stride,
+                                               coarse_stride, loss)[0]
+
+
+def lucas_kanade_refine_with_confidence(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor,
+                                        iterations: int = 1, coarse_iterations: int = 3, huber: float = 0.5,
+                                        damping: float = 1e-3, margin: int = 4, max_shift: float = 0.1,
+                                        fine_stride: int = 2, coarse_stride: int = 2,
+                                        loss: str = "huber") -> Tuple[Tensor, Tensor]:
+    """:func:`lucas_kanade_refine` and its confidence ``(B,)`` in ``[0, 1]``.
+
+    The confidence is the share of the overlap's pixels whose photometric residual was below 0.5 (the images'
+    units: standard deviations) at the start of the last step, 0 where the refinement diverged and the start
+    was kept; 1 with no steps. A moving object, occlusion or a failed estimate lowers it.
+    """
+    check_loss(loss)
     homo = ref_homo_cur_norm
+    confidence = torch.ones(homo.shape[0], dtype=homo.dtype, device=homo.device)
     if coarse_iterations + iterations == 0:
-        return homo
+        return homo, confidence
     if coarse_iterations > 0:
-        homo, _ = _gauss_newton(F.avg_pool2d(ref_prepared, 2), F.avg_pool2d(cur_prepared, 2), homo,
-                                coarse_iterations, huber, damping, max(margin // 2, 1), stride=coarse_stride)
+        homo, _, confidence = _gauss_newton(F.avg_pool2d(ref_prepared, 2), F.avg_pool2d(cur_prepared, 2), homo,
+                                            coarse_iterations, huber, damping, max(margin // 2, 1),
+                                            stride=coarse_stride, loss=loss)
     if iterations > 0:
-        homo, _ = _gauss_newton(ref_prepared, cur_prepared, homo, iterations, huber, damping, margin,
-                                stride=fine_stride)
-    return _keep_if_diverged(ref_homo_cur_norm, homo, max_shift)
+        homo, _, confidence = _gauss_newton(ref_prepared, cur_prepared, homo, iterations, huber, damping, margin,
+                                            stride=fine_stride, loss=loss)
+    ok = _converged(ref_homo_cur_norm, homo, max_shift)
+    return (torch.where(ok[:, None, None], homo, ref_homo_cur_norm),
+            torch.where(ok, confidence, torch.zeros_like(confidence)))
+
+
 
 
 def dominant_motion_refine(ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm: Tensor, iterations: int = 1,
                            coarse_iterations: int = 3, huber: float = 0.5, damping: float = 1e-3, margin: int = 4,
                            max_shift: float = 0.1, cost_clip: float = 0.5,
-                           fine_stride: int = 2) -> Tensor:
+                           fine_stride: int = 2, loss: str = "huber") -> Tensor:
     """Refine towards the dominant (background) motion of whole frames, robust to large moving objects.
 
     Two starts are refined by the same coarse-to-fine Gauss-Newton as :func:`lucas_kanade_refine`: the given
@@ -201,34 +270,48 @@ def dominant_motion_refine(ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm
             the cost strided too, close costs flipped the choice on 2 frames of bikes). 2 measured the same mean
             corner error on 300 skimage pairs per condition (0.207 / 0.650 / 0.205 / 0.244 px against 0.207 /
             0.648 / 0.204 / 0.243 px with every pixel; clean / dark / blurred / low contrast).
+        loss: the M-estimator of the IRLS weights (:func:`robust_weights`); the selection cost is the same.
 
     Returns:
         ``(B, 3, 3)`` refined ``ref_homo_cur_norm``.
     """
+    return dominant_motion_refine_with_confidence(ref_full, cur_full, ref_homo_cur_norm, iterations,
+                                                  coarse_iterations, huber, damping, margin, max_shift, cost_clip,
+                                                  fine_stride, loss)[0]
+
+
+def dominant_motion_refine_with_confidence(ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm: Tensor,
+                                           iterations: int = 1, coarse_iterations: int = 3, huber: float = 0.5,
+                                           damping: float = 1e-3, margin: int = 4, max_shift: float = 0.1,
+                                           cost_clip: float = 0.5, fine_stride: int = 2,
+                                           loss: str = "huber") -> Tuple[Tensor, Tensor]:
+    """:func:`dominant_motion_refine` and its confidence ``(B,)`` in ``[0, 1]``.
+
+    The confidence is the share of the whole frame's overlapping pixels whose photometric residual at the chosen
+    estimate is below 0.5 (the locally normalised images' units), measured on every pixel by the selection
+    pass; 0 where both starts diverged. A moving object covering a share ``a`` of the frame, an occlusion or a
+    wrong estimate lowers it (to at most about ``1 - a`` for a correct one).
+    """
+    check_loss(loss)
     num = ref_homo_cur_norm.shape[0]
     eye = torch.eye(3, dtype=ref_homo_cur_norm.dtype, device=ref_homo_cur_norm.device)
     starts = torch.cat([ref_homo_cur_norm, eye.expand(num, 3, 3)], dim=0)
     homo = starts
     # both starts share the images: they are pooled, smoothed and differentiated once
     if coarse_iterations > 0:
-        homo, _ = _gauss_newton(F.avg_pool2d(ref_full, 2), F.avg_pool2d(cur_full, 2), homo, coarse_iterations,
-                                huber, damping, max(margin // 2, 1), starts=2)
-    homo, cost = _gauss_newton(ref_full, cur_full, homo, iterations, huber, damping, margin, cost_clip, starts=2,
-                               stride=fine_stride)
+        homo, _, _ = _gauss_newton(F.avg_pool2d(ref_full, 2), F.avg_pool2d(cur_full, 2), homo, coarse_iterations,
+                                   huber, damping, max(margin // 2, 1), starts=2, loss=loss)
+    homo, cost, confidence = _gauss_newton(ref_full, cur_full, homo, iterations, huber, damping, margin, cost_clip,
+                                           starts=2, stride=fine_stride, loss=loss)
     ok = _converged(starts, homo, max_shift)
     homo = torch.where(ok[:, None, None], homo, starts)
     # a start that diverged keeps its value but loses the choice (its cost was measured at the divergence);
     # where both diverge the given estimate is kept
     cost = torch.where(ok, cost, torch.full_like(cost, float("inf")))
+    confidence = torch.where(ok, confidence, torch.zeros_like(confidence))
     background = cost[num:] < cost[:num]
-    return torch.where(background[:, None, None], homo[num:], homo[:num])
-
-
-def _keep_if_diverged(initial: Tensor, refined: Tensor, max_shift: float) -> Tensor:
-    """Fall back to ``initial`` where refinement blew up (non-finite) or moved a corner by > ``max_shift``
-    normalised units: Gauss-Newton can run away on textureless or occluded pairs; the network cannot."""
-    ok = _converged(initial, refined, max_shift)
-    return torch.where(ok[:, None, None], refined, initial)
+    return (torch.where(background[:, None, None], homo[num:], homo[:num]),
+            torch.where(background, confidence[num:], confidence[:num]))
 
 
 def _converged(initial: Tensor, refined: Tensor, max_shift: float) -> Tensor:
@@ -247,18 +330,22 @@ class LucasKanadeRefiner(nn.Module):
     iterations: int
     coarse_iterations: int
     huber: float
+    loss: str
 
-    def __init__(self, iterations: int = 1, coarse_iterations: int = 3, huber: float = 0.5) -> None:
+    def __init__(self, iterations: int = 1, coarse_iterations: int = 3, huber: float = 0.5,
+                 loss: str = "huber") -> None:
         super().__init__()
         if iterations < 0 or coarse_iterations < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations}, {coarse_iterations}")
+        check_loss(loss)
         self.iterations = iterations
         self.coarse_iterations = coarse_iterations
         self.huber = huber
+        self.loss = loss
 
     def forward(self, ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur_norm: Tensor) -> Tensor:
         return lucas_kanade_refine(ref_prepared, cur_prepared, ref_homo_cur_norm, self.iterations,
-                                   self.coarse_iterations, self.huber)
+                                   self.coarse_iterations, self.huber, loss=self.loss)
 
 
 class DominantMotionRefiner(nn.Module):
@@ -268,19 +355,22 @@ class DominantMotionRefiner(nn.Module):
     coarse_iterations: int
     huber: float
     cost_clip: float
+    loss: str
 
     def __init__(self, iterations: int = 1, coarse_iterations: int = 3, huber: float = 0.5,
-                 cost_clip: float = 0.5) -> None:
+                 cost_clip: float = 0.5, loss: str = "huber") -> None:
         super().__init__()
         if iterations < 0 or coarse_iterations < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations}, {coarse_iterations}")
         if cost_clip <= 0.0:
             raise ValueError(f"cost_clip must be > 0, got {cost_clip}")
+        check_loss(loss)
         self.iterations = iterations
         self.coarse_iterations = coarse_iterations
         self.huber = huber
         self.cost_clip = cost_clip
+        self.loss = loss
 
     def forward(self, ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm: Tensor) -> Tensor:
         return dominant_motion_refine(ref_full, cur_full, ref_homo_cur_norm, self.iterations,
-                                      self.coarse_iterations, self.huber, cost_clip=self.cost_clip)
+                                      self.coarse_iterations, self.huber, cost_clip=self.cost_clip, loss=self.loss)
