@@ -93,61 +93,80 @@ def _read_clip(path: str, max_frames: int) -> Tensor:
     return torch.stack(frames).float() / 255.0
 
 
-def build_clips(args: argparse.Namespace) -> List[Clip]:
-    width, height = args.size
-    clips: List[Clip] = []
-    selected = set(args.clips)
+class ClipSpec(NamedTuple):
+    """What to build: a procedural scene (``kind`` "procedural") or a shared clip (``kind`` "shared")."""
 
-    def want(name: str) -> bool:
-        return "all" in selected or name in selected or name.split("-")[0] in selected
+    name: str
+    kind: str
+    seed: int
+    size: Tuple[int, int]
+    frames: int
+    coverage: float = 0.0
+    condition: str = "clean"
+    low_texture: bool = False
+    path: str = ""
 
-    def procedural(name: str, seed: int, size: Tuple[int, int], frames: int, coverage: float,
-                   condition: str = "clean", low_texture: bool = False) -> None:
-        if not want(name):
-            return
-        tic = time.perf_counter()
-        g = torch.Generator().manual_seed(seed)
-        clip = render_moving_objects_video(frames, size[1], size[0], g, coverage=coverage,
-                                           low_texture=low_texture)
-        shown = float(clip.object_mask.flatten(1).mean(1).mean())
-        video = _degrade(clip.frames, condition, torch.Generator().manual_seed(seed + 1), args.jpeg)
-        note = (f"{size[0]}x{size[1]}, {frames} frames, objects {100 * shown:.0f} % of the frame, "
-                f"moving in {100 * float(clip.moving.float().mean()):.0f} % of the pairs, {condition}"
-                + (", low texture" if low_texture else ""))
-        clips.append(Clip(name, video, clip.prev_homo_cur, note))
-        print(f"clip {name}: {note} ({time.perf_counter() - tic:.1f} s)", flush=True)
 
-    procedural("objects05", args.seed + 10, (width, height), args.frames, 0.05)
-    procedural("objects20", args.seed + 20, (width, height), args.frames, 0.20)
-    procedural("objects40", args.seed + 30, (width, height), args.frames, 0.40)
-    procedural("objects20-dark", args.seed + 20, (width, height), args.frames, 0.20, "dark")
-    procedural("objects20-blurred", args.seed + 20, (width, height), args.frames, 0.20, "blurred")
-    procedural("objects20-lowtexture", args.seed + 40, (width, height), args.frames, 0.20, low_texture=True)
+def clip_specs(args: argparse.Namespace) -> List[ClipSpec]:
+    """The clips selected by ``--clips`` (by name, by the part before the first '-', or 'all')."""
+    size, frames, seed = args.size, args.frames, args.seed
+    specs = [
+        ClipSpec("objects05", "procedural", seed + 10, size, frames, 0.05),
+        ClipSpec("objects20", "procedural", seed + 20, size, frames, 0.20),
+        ClipSpec("objects40", "procedural", seed + 30, size, frames, 0.40),
+        ClipSpec("objects20-dark", "procedural", seed + 20, size, frames, 0.20, "dark"),
+        ClipSpec("objects20-blurred", "procedural", seed + 20, size, frames, 0.20, "blurred"),
+        ClipSpec("objects20-lowtexture", "procedural", seed + 40, size, frames, 0.20, low_texture=True),
+    ]
     if args.large_frames > 0:
-        procedural("objects20-large", args.seed + 50, args.large_size, args.large_frames, 0.20)
+        specs.append(ClipSpec("objects20-large", "procedural", seed + 50, args.large_size, args.large_frames, 0.20))
     for k, name in enumerate(("bikes", "carphone_pristine")):
         path = os.path.join(SHARED_CLIPS, name + ".mp4")
-        if not want(name) or not os.path.exists(path):
-            continue
-        stable = _read_clip(path, args.frames)
-        h, w = stable.shape[-2:]
-        shake = near_still_shake(stable.shape[0], h, w, torch.Generator().manual_seed(args.seed + 60 + k))
-        crop = border_free_crop_ratio(shake, h, w)
-        shaken = shake_clip(stable, shake, crop)
-        video = _degrade(shaken.frames, "clean", torch.Generator().manual_seed(args.seed + 70 + k), args.jpeg)
-        own = _own_motion_px(stable)
-        note = (f"{video.shape[-1]}x{video.shape[-2]}, {video.shape[0]} frames, shaken; the clip's own motion "
-                f"(OpenCV recipe on the unshaken clip) mean {own[0]:.2f} / max {own[1]:.2f} px")
-        clips.append(Clip(name, video, shaken.prev_homo_cur, note))
-        print(f"clip {name}: {note}", flush=True)
-    return clips
+        if os.path.exists(path):
+            specs.append(ClipSpec(name, "shared", seed + 60 + k, (0, 0), frames, path=path))
+    selected = set(args.clips)
+    return [c for c in specs if "all" in selected or c.name in selected or c.name.split("-")[0] in selected]
 
 
-def _own_motion_px(frames: Tensor) -> Tuple[float, float]:
-    homo = opencv_recipe(frames)
+def build_clip(spec: ClipSpec, jpeg: int) -> Tuple[Clip, Tensor]:
+    """The clip and a mask ``(T - 1,)`` of the pairs that are scored (all, or for a shared clip the pairs whose
+    own camera motion is below :data:`STILL_PX`)."""
+    if spec.kind == "procedural":
+        g = torch.Generator().manual_seed(spec.seed)
+        clip = render_moving_objects_video(spec.frames, spec.size[1], spec.size[0], g, coverage=spec.coverage,
+                                           low_texture=spec.low_texture)
+        shown = float(clip.object_mask.flatten(1).mean(1).mean())
+        video = _degrade(clip.frames, spec.condition, torch.Generator().manual_seed(spec.seed + 1), jpeg)
+        note = (f"{spec.size[0]}x{spec.size[1]}, {spec.frames} frames, objects {100 * shown:.0f} % of the frame, "
+                f"moving in {100 * float(clip.moving.float().mean()):.0f} % of the pairs, {spec.condition}"
+                + (", low-texture background" if spec.low_texture else ""))
+        return Clip(spec.name, video, clip.prev_homo_cur, note), torch.ones(spec.frames - 1, dtype=torch.bool)
+    stable = _read_clip(spec.path, spec.frames)
+    h, w = stable.shape[-2:]
+    shake = near_still_shake(stable.shape[0], h, w, torch.Generator().manual_seed(spec.seed))
+    crop = border_free_crop_ratio(shake, h, w)
+    shaken = shake_clip(stable, shake, crop)
+    video = _degrade(shaken.frames, "clean", torch.Generator().manual_seed(spec.seed + 10), jpeg)
+    own, tracked = _own_motion_px(stable)
+    scored = (own < STILL_PX) & tracked
+    note = (f"{video.shape[-1]}x{video.shape[-2]}, {video.shape[0]} frames, shaken; scored: the "
+            f"{int(scored.sum())} pairs where the source camera is still (its own motion, measured by the "
+            f"feature-track estimator on the unshaken clip, < {STILL_PX} px; its mean there "
+            f"{float(own[scored].mean()) if bool(scored.any()) else float('nan'):.2f} px, part of every "
+            f"method's error)")
+    return Clip(spec.name, video, shaken.prev_homo_cur, note), scored
+
+
+#: a shared clip's pairs are scored where its own camera moves less than this (px): the reference is the shake
+STILL_PX = 0.5
+
+
+def _own_motion_px(frames: Tensor) -> Tuple[Tensor, Tensor]:
+    """Per-pair corner displacement (px) of a clip's own camera motion, by the feature-track estimator, and
+    whether the tracks held (a cut or a failure leaves under a tenth of the corners as inliers)."""
+    homo, confidence = FeatureTrackMotionEstimator(max_side=0).forward_with_confidence(frames)
     eye = torch.eye(3, dtype=torch.float64).expand_as(homo)
-    error = corner_errors(homo, eye, frames.shape[-2], frames.shape[-1])
-    return float(error.mean()), float(error.max())
+    return corner_errors(homo.double(), eye, frames.shape[-2], frames.shape[-1]), confidence >= 0.1
 
 
 # ---------------------------------------------------------------------------------------------- methods
@@ -272,54 +291,75 @@ def summarise(error: Tensor) -> Dict[str, float]:
             "over1": 100.0 * float((e > 1.0).double().mean()), "over2": 100.0 * float((e > 2.0).double().mean())}
 
 
-def run(args: argparse.Namespace) -> Tuple[str, Dict]:
+def _clip_results(job: Tuple[ClipSpec, argparse.Namespace, List[str]]) -> Tuple[str, str, Dict[str, Dict]]:
+    """Build one clip and run every method on it (one worker of ``--jobs``)."""
+    spec, args, names = job
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
+    tic = time.perf_counter()
+    clip, scored = build_clip(spec, args.jpeg)
+    print(f"clip {clip.name}: {clip.note} ({time.perf_counter() - tic:.0f} s)", flush=True)
+    results: Dict[str, Dict] = {}
+    height, width = clip.frames.shape[-2:]
+    for name in names:
+        estimate = METHODS[name]()
+        estimate(clip.frames[:3])  # warm-up (weights, kernels for this size)
+        tic = time.perf_counter()
+        homo = estimate(clip.frames)
+        seconds = time.perf_counter() - tic
+        error = corner_errors(homo, clip.prev_homo_cur, height, width)
+        stats = summarise(error[scored])
+        stats["ms_per_frame"] = 1000.0 * seconds / clip.frames.shape[0]
+        order = torch.argsort(torch.where(scored, error, torch.zeros_like(error)), descending=True)
+        stats["worst_pairs"] = [int(i) for i in order[:5]]
+        results[name] = stats
+        print(f"{clip.name:>22s} | {name}: mean {stats['mean']:.3f} median {stats['median']:.3f} "
+              f"p99 {stats['p99']:.3f} max {stats['max']:.3f} >1px {stats['over1']:.1f} % "
+              f"{stats['ms_per_frame']:.1f} ms/frame", flush=True)
+    return clip.name, clip.note, results
+
+
+def run(args: argparse.Namespace) -> Tuple[str, Dict]:
     names = [SHORT.get(m, m) for m in args.methods]
     for name in names:
         if name not in METHODS:
             raise SystemExit(f"unknown method {name!r}; choose from {', '.join(SHORT)}")
-    clips = build_clips(args)
+    specs = clip_specs(args)
     info = machine_info(args.threads)
-    results: Dict[str, Dict[str, Dict]] = {}
-    for name in names:
-        estimate = METHODS[name]()
-        estimate(clips[0].frames[:3])  # warm-up (weights, oneDNN kernels)
-        results[name] = {}
-        for clip in clips:
-            tic = time.perf_counter()
-            homo = estimate(clip.frames)
-            seconds = time.perf_counter() - tic
-            error = corner_errors(homo, clip.prev_homo_cur, clip.frames.shape[-2], clip.frames.shape[-1])
-            stats = summarise(error)
-            stats["ms_per_frame"] = 1000.0 * seconds / clip.frames.shape[0]
-            stats["worst_frames"] = [int(i) for i in torch.argsort(error, descending=True)[:5]]
-            results[name][clip.name] = stats
-            print(f"{clip.name:>22s} | {name}: mean {stats['mean']:.3f} median {stats['median']:.3f} "
-                  f"p99 {stats['p99']:.3f} max {stats['max']:.3f} >1px {stats['over1']:.1f} % "
-                  f"{stats['ms_per_frame']:.1f} ms/frame", flush=True)
+    jobs = [(spec, args, names) for spec in specs]
+    if args.jobs > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
+            done = pool.map(_clip_results, jobs, chunksize=1)
+    else:
+        done = [_clip_results(job) for job in jobs]
+    notes = {clip: note for clip, note, _ in done}
+    results: Dict[str, Dict[str, Dict]] = {name: {clip: r[name] for clip, _, r in done} for name in names}
+    clips = [clip for clip, _, _ in done]
 
     md = ["# Motion on video: inter-frame corner error against the true camera motion", "",
-          f"Machine: {info['cpu']}, {info['cores']} cores, {args.threads} threads; torch {info['torch']}, "
-          f"OpenCV {info['opencv']}; {info['utc']}. Seed {args.seed}, JPEG quality {args.jpeg}.", ""]
-    md += ["Clips:", ""] + [f"- `{c.name}`: {c.note}" for c in clips] + [""]
+          f"Machine: {info['cpu']}, {info['cores']} cores; {args.jobs} clip(s) at a time, {args.threads} "
+          f"thread(s) each; torch {info['torch']}, OpenCV {info['opencv']}; {info['utc']}. Seed {args.seed}, "
+          f"JPEG quality {args.jpeg}.", ""]
+    md += ["Clips:", ""] + [f"- `{c}`: {notes[c]}" for c in clips] + [""]
     headers = ["method", "mean", "median", "p95", "p99", "max", "% > 1 px", "% > 2 px", "ms/frame"]
     for clip in clips:
-        rows = [[name, *(results[name][clip.name][k] for k in ("mean", "median", "p95", "p99", "max", "over1",
-                                                                 "over2", "ms_per_frame"))] for name in names]
-        md += [f"## {clip.name}", "", markdown_table(headers, rows, digits=2), ""]
-    # all clips together: the mean of the per-clip means, and the worst clip's max / p99 / share > 1 px
+        rows = [[name, *(results[name][clip][k] for k in ("mean", "median", "p95", "p99", "max", "over1",
+                                                          "over2", "ms_per_frame"))] for name in names]
+        md += [f"## {clip}", "", markdown_table(headers, rows, digits=2), ""]
+    # all clips together: the mean of the per-clip means, and the worst clip's p99 / max / shares
     rows = []
     for name in names:
         r = results[name]
-        rows.append([name, float(np.mean([r[c.name]["mean"] for c in clips])),
-                     max(r[c.name]["p99"] for c in clips), max(r[c.name]["max"] for c in clips),
-                     max(r[c.name]["over1"] for c in clips), max(r[c.name]["over2"] for c in clips)])
+        rows.append([name, float(np.mean([r[c]["mean"] for c in clips])), max(r[c]["p99"] for c in clips),
+                     max(r[c]["max"] for c in clips), max(r[c]["over1"] for c in clips),
+                     max(r[c]["over2"] for c in clips)])
     md += ["## All clips", "", "Mean of the per-clip means; the worst clip's p99, max and shares.", "",
            markdown_table(["method", "mean of means", "worst p99", "worst max", "worst % > 1 px",
                            "worst % > 2 px"], rows, digits=2), ""]
-    data = {"settings": {k: v for k, v in vars(args).items()}, "machine": info,
-            "clips": {c.name: c.note for c in clips}, "results": results}
+    data = {"settings": {k: v for k, v in vars(args).items()}, "machine": info, "clips": notes,
+            "results": results}
     return "\n".join(md), data
 
 
@@ -336,7 +376,8 @@ def main(argv: Optional[List[str]] = None) -> None:
     parser.add_argument("--large-frames", type=int, default=60, help="the large clip's frames; 0: none (60)")
     parser.add_argument("--jpeg", type=int, default=90, help="JPEG quality of every frame; 0: none (90)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2, help="torch and OpenCV threads per clip (2)")
+    parser.add_argument("--jobs", type=int, default=1, help="clips processed at a time, in processes (1)")
     parser.add_argument("--methods", nargs="+", default=["all"],
                         help=f"methods (short names: {', '.join(SHORT)}; 'all')")
     parser.add_argument("--clips", nargs="+", default=["all"],
