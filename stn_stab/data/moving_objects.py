@@ -139,8 +139,8 @@ def render_moving_objects_video(num_frames: int, height: int, width: int, genera
                                 coverage: float = 0.2, num_objects: int = 3, object_speed_px: float = 4.0,
                                 stretches: int = 2, low_texture: bool = False, tilt_px_per_frame: float = 0.5,
                                 max_angle_deg: float = 0.3, max_shift_frac: float = 0.008,
-                                max_log_scale: float = 0.003, dtype: torch.dtype = torch.float32,
-                                chunk_size: int = 16) -> MovingObjectsClip:
+                                max_log_scale: float = 0.003, smoothing_alpha: float = 0.5,
+                                dtype: torch.dtype = torch.float32, chunk_size: int = 16) -> MovingObjectsClip:
     """A nearly still, shaken camera over a procedural scene in which objects move on their own.
 
     The background is a :func:`stn_stab.data.procedural.dead_leaves` canvas (or, with ``low_texture``, a faint
@@ -163,6 +163,7 @@ def render_moving_objects_video(num_frames: int, height: int, width: int, genera
         max_angle_deg: see :func:`near_still_shake`.
         max_shift_frac: see :func:`near_still_shake`.
         max_log_scale: see :func:`near_still_shake`.
+        smoothing_alpha: see :func:`near_still_shake`.
         dtype: dtype of the frames.
         chunk_size: frames rendered at a time.
 
@@ -177,7 +178,7 @@ def render_moving_objects_video(num_frames: int, height: int, width: int, genera
     if height < 16 or width < 16:
         raise ValueError(f"frames must be at least 16x16, got {width}x{height}")
     shaky_homo_stable = near_still_shake(num_frames, height, width, generator, tilt_px_per_frame, max_angle_deg,
-                                         max_shift_frac, max_log_scale)
+                                         max_shift_frac, max_log_scale, smoothing_alpha)
     # canvas: the frame plus a margin that the shake's reach can never leave
     corners = torch.tensor([[0.0, 0.0, 1.0], [width - 1.0, 0.0, 1.0], [width - 1.0, height - 1.0, 1.0],
                             [0.0, height - 1.0, 1.0]], dtype=torch.float64)
