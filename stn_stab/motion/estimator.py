@@ -81,9 +81,11 @@ class MotionEstimator(nn.Module):
             (:mod:`stn_stab.motion.keyframes`), so that estimation errors add up over keyframes only.
             1: every frame against the previous one, as the thesis does. Other lags are always direct.
         loss: the M-estimator of the Gauss-Newton refinement's per-pixel IRLS weights
-            (:func:`stn_stab.motion.refine.robust_weights`): ``"huber"`` (a fixed threshold), ``"tukey"`` or
-            ``"geman_mcclure"`` (redescending, with the pair's own MAD scale: pixels of objects that move on
-            their own stop pulling once the estimate is near the background's motion).
+            (:func:`stn_stab.motion.refine.robust_weights`): ``"geman_mcclure"`` (default) or ``"tukey"``
+            (redescending, with the pair's own MAD scale: pixels of objects that move on their own stop pulling
+            once the estimate is near the background's motion), or ``"huber"`` (a fixed threshold; the earlier
+            default). The choice was measured by ``bench/bench_motion_video.py`` (docs/benchmarks.md, "Motion on
+            video").
 
     Confidence: :meth:`forward_with_confidence` and :meth:`estimate_pairs_with_confidence` also return, per
     frame pair, the share of the refinement's pixels whose photometric residual at the estimate is small (in
@@ -101,7 +103,7 @@ class MotionEstimator(nn.Module):
 
     def __init__(self, localization: LocalizationNet, refine_iterations: int = 0, batch_size: int = 16,
                  lk_iterations: int = 1, lk_coarse_iterations: int = 3, full_frame: bool = False,
-                 keyframe_interval: int = 1, loss: str = "huber") -> None:
+                 keyframe_interval: int = 1, loss: str = "geman_mcclure") -> None:
         super().__init__()
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -124,7 +126,7 @@ class MotionEstimator(nn.Module):
     def pretrained(cls, refine_iterations: int = 0, batch_size: int = 16, weights: Optional[str] = None,
                    lk_iterations: int = 1, lk_coarse_iterations: int = 3,
                    full_frame: bool = False, keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL,
-                   loss: str = "huber") -> "MotionEstimator":
+                   loss: str = "geman_mcclure") -> "MotionEstimator":
         """The estimator with the weights shipped inside the package (no download), keyframe-anchored by default."""
         return cls(load_localization(weights), refine_iterations, batch_size, lk_iterations, lk_coarse_iterations,
                    full_frame, keyframe_interval, loss)
