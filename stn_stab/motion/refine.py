@@ -5,6 +5,11 @@ a 160x120 pair has a floor of about a pixel. Starting from it, a few Gauss-Newto
 photometric error between ``ref`` and the warped ``cur`` reach sub-pixel accuracy (the classical
 complement of a learned initialisation, as in CLKN / deep Lucas-Kanade). Each step is plain torch
 (warp, gradients, an 8x8 solve), so gradients still flow back to the network.
+
+Each step is iteratively reweighted least squares: per-pixel weights from the residuals by an M-estimator
+(:func:`robust_weights`: Huber, Tukey's biweight or Geman-McClure, the last two with the pair's own MAD
+scale), so that content moving on its own (a car, a passer-by) does not pull the camera's motion. The
+``*_with_confidence`` forms also return the share of pixels that the estimate explains (a per-pair confidence).
 """
 
 from typing import Tuple
