@@ -66,8 +66,8 @@ def stabilize_one(input: str, output: str, options: Mapping[str, Any]) -> Dict[s
     Raises:
         KeyboardInterrupt: the run was interrupted (Ctrl-C, or SIGTERM / SIGHUP while it ran): the batch stops.
     """
-    from stn_stab.cli import stabilize  # noqa: PLC0415 - imported on first use: the command line's parser
-    from stn_stab.io import probe_video  # noqa: PLC0415
+    from stn_stab.cli import stabilize  # the command line's parser, on first use
+    from stn_stab.io import probe_video
 
     argv = [os.fspath(input), "-o", os.fspath(output), "--quiet"]
     for name, value in options.items():

@@ -18,6 +18,7 @@ COMMANDS = {
     "make-dataset": ("make_dataset", "make shaky videos with known motion from stable ones (Algorithm 1)"),
     "evaluate": ("evaluate", "run stabilisers on a dataset and report the metrics (Ch. 3.4)"),
     "select-filter": ("select_filter", "sweep Table 7.1's filters and levels, rank them with Stab (Ch. 7.2)"),
+    "batch": ("batch", "stabilise many video files on Lightning's distributed predict loop (DDP, torchrun, SLURM)"),
 }
 
 

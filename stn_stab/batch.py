@@ -6,6 +6,7 @@ predict loop (LightningCLI), one process per device, across nodes with torchrun 
 
 from __future__ import annotations
 
+import warnings
 from typing import Any, Dict, List, Optional, Union
 
 from lightning.pytorch.cli import LightningCLI
@@ -27,9 +28,12 @@ class BatchCLI(LightningCLI):
 
 def make_cli(args: Optional[Union[List[str], Dict[str, Any]]] = None) -> BatchCLI:
     """Parse ``args`` (default: ``sys.argv``) into a trainer, module and data module; runs nothing."""
-    return BatchCLI(BatchStabilizeModule, VideoFilesDataModule, run=False, args=args,
-                    trainer_defaults=TRAINER_DEFAULTS, save_config_callback=None,
-                    subclass_mode_model=False, subclass_mode_data=False)
+    with warnings.catch_warnings():
+        # stn-stab batch passes its own arguments while sys.argv holds the command line's: meant, not a mistake
+        warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
+        return BatchCLI(BatchStabilizeModule, VideoFilesDataModule, run=False, args=args,
+                        trainer_defaults=TRAINER_DEFAULTS, save_config_callback=None, seed_everything_default=0,
+                        subclass_mode_model=False, subclass_mode_data=False)
 
 
 def writer_of(cli: LightningCLI) -> ManifestWriter:
