@@ -364,6 +364,7 @@ class BatchStabilizeModule(L.LightningModule):
         self.seen.add(item["index"])
         start = time.perf_counter()
         try:
+            os.makedirs(os.path.dirname(os.path.abspath(item["output"])), exist_ok=True)  # subfolders too
             result = stabilize_one(item["input"], item["output"], self.file_options())
         except Exception as err:  # noqa: BLE001 - one file's failure is recorded, the others go on
             result = {"status": FAILED, "frames": None, "seconds": round(time.perf_counter() - start, 3),

@@ -175,6 +175,12 @@ class TestPredictStep:
         assert result["status"] == bs.FAILED and result["error"] == "RuntimeError: decoder broke"
         assert result["input"] == "a.mp4" and result["output"] == "b.mp4"
 
+    def test_makes_the_output_folder(self, monkeypatch, tmp_path):
+        monkeypatch.setattr(bs, "stabilize_one", lambda i, o, opts: {"status": bs.DONE})
+        output = tmp_path / "out" / "sub" / "b.mp4"
+        bs.BatchStabilizeModule().predict_step({"index": 0, "input": "a.mp4", "output": str(output)})
+        assert output.parent.is_dir()
+
     def test_device_defaults_to_the_ranks(self):
         assert bs.BatchStabilizeModule().file_options()["device"] == "cpu"
         assert bs.BatchStabilizeModule(device="cuda:1").file_options()["device"] == "cuda:1"
@@ -323,7 +329,7 @@ class TestKill:
                                 stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             deadline = time.monotonic() + TIMEOUT_S
-            while len(bs.read_rows(bs.part_path(manifest, 0))) < 2:
+            while len(bs.read_rows(bs.part_path(manifest, 0))) < 2:  # two files done (or failed: checked below)
                 assert proc.poll() is None, "the run ended before it was killed"
                 assert time.monotonic() < deadline, "no two files done in time"
                 time.sleep(0.05)
@@ -332,6 +338,7 @@ class TestKill:
             proc.wait()
         killed_rows = {r["input"]: r for r in bs.read_rows(bs.part_path(manifest, 0))}
         assert 2 <= len(killed_rows) < 6 and not os.path.exists(manifest)
+        assert all(r["status"] == bs.DONE for r in killed_rows.values()), killed_rows
         mtimes = {r["output"]: os.stat(r["output"]).st_mtime_ns for r in killed_rows.values()}
 
         rerun = run_batch(helpers, [six_clips], out)
