@@ -35,6 +35,7 @@ nav:
   - Datasets (Algorithm 1): dataset.md
   - Metrics: evaluation.md
   - Evaluating on a dataset: evaluate.md
+  - Stabilising a dataset (batch, DDP): batch.md
   - Filter selection: filter_selection.md
   - Benchmarks: benchmarks.md
   - Smoothing units: smoothing_units.md

@@ -15,7 +15,7 @@ from callbacks.batch_writer import ManifestWriter
 from lightning_modules.batch_stabilize import FAILED, BatchStabilizeModule, VideoFilesDataModule
 
 #: trainer settings of a batch run that differ from Lightning's defaults: no logger, checkpoints or model summary
-#: (nothing is trained), and no file-counting sanity limits
+#: (nothing is trained or logged; the manifest is the record)
 TRAINER_DEFAULTS: Dict[str, Any] = {"logger": False, "enable_checkpointing": False, "enable_model_summary": False}
 
 
