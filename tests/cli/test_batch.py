@@ -149,6 +149,21 @@ class TestDataModule:
         assert len(items) == 4
         assert [i["input"] is None for i in items] == [False, True, True, True]
 
+    @pytest.mark.parametrize("world_size", [2, 3, 4])
+    def test_predict_sampler_shards_without_repeats(self, tmp_path, world_size):
+        """Lightning's predict-time sampler over the padded list: every rank gets an item, no item twice."""
+        from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSamplerWrapper
+        from torch.utils.data import SequentialSampler
+
+        dm = self._module(tmp_path, world_size, num_files=5, done=4)
+        dataset = dm.predict_dataloader().dataset
+        shards = [list(UnrepeatedDistributedSamplerWrapper(SequentialSampler(dataset), num_replicas=world_size,
+                                                           rank=rank, shuffle=False)) for rank in range(world_size)]
+        assert all(len(shard) >= 1 for shard in shards)
+        flat = sorted(i for shard in shards for i in shard)
+        assert flat == list(range(len(dataset)))
+        assert [dataset[i]["input"] for i in flat].count(None) == world_size - 1
+
     def test_only_predicts(self, tmp_path):
         dm = bs.VideoFilesDataModule([str(tmp_path)], str(tmp_path))
         with pytest.raises(ValueError, match="only predicts"):
