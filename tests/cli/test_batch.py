@@ -256,6 +256,20 @@ class TestCommandLine:
         assert code == 2 and "stn-stab: error:" in err and "none.mp4" in err
 
 
+class TestConfig:
+    def test_the_shipped_config_parses(self, tmp_path):
+        from stn_stab.batch import make_cli, writer_of
+
+        config = os.path.join(os.path.dirname(__file__), "..", "..", "configs", "batch.yaml")
+        cli = make_cli(["--config", config, "--data.inputs", json.dumps([str(tmp_path)]),
+                        "--data.output_dir", str(tmp_path / "out"), "--model.torch_threads", "1"])
+        assert isinstance(cli.model, bs.BatchStabilizeModule) and cli.model.torch_threads == 1
+        assert isinstance(cli.datamodule, bs.VideoFilesDataModule)
+        assert cli.datamodule.manifest == str(tmp_path / "out" / "manifest.jsonl")
+        assert writer_of(cli).manifest is None  # the data module's
+        assert cli.trainer.logger is None and cli.trainer.world_size == 1
+
+
 class TestResume:
     def test_a_rerun_after_a_partial_manifest_does_only_the_rest(self, six_clips, garbage_mp4, tmp_path,
                                                                  monkeypatch, torch_threads_kept):
