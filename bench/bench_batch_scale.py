@@ -8,10 +8,12 @@ last closed output, in rounds that take the systems in turn:
 - ``loop vid.stab``: ``ffmpeg`` vidstabdetect then vidstabtransform per clip, one after the other, every core
   (:func:`stn_stab.evaluation.external.run_peer`);
 - ``batch 1 process``: ``python -m stn_stab batch CLIPS -o OUT --devices 1`` (one process, every core);
+- ``batch 1 process, 1 thread``: the same with ``--torch-threads 1``;
 - ``batch 2 processes``: ``--devices 2`` (DDP, gloo; Lightning gives each process cores / 2 torch threads).
 
 Every batch run starts from an empty output folder (no manifest: nothing is skipped). The table reports the
-median wall time over the rounds, clips per minute, and the speed against the vid.stab loop.
+median wall time over the rounds, clips per minute, the speed against the vid.stab loop, and for the batch runs
+the files' own seconds from the manifest (summed over the files: the rest of the wall time is start-up).
 
 Run::
 
@@ -22,6 +24,7 @@ Run::
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import statistics
@@ -42,7 +45,7 @@ from stn_stab.data.synthetic_video import make_unsteady_video  # noqa: E402
 from stn_stab.evaluation.external import find_ffmpeg, run_peer  # noqa: E402
 from stn_stab.io import VideoWriter  # noqa: E402
 
-SYSTEMS = ("loop stabilize", "loop vid.stab", "batch 1 process", "batch 2 processes")
+SYSTEMS = ("loop stabilize", "loop vid.stab", "batch 1 process", "batch 1 process, 1 thread", "batch 2 processes")
 
 
 def make_clips(folder: str, count: int, frames: int, width: int, height: int, fps: int = 30) -> List[str]:
@@ -97,11 +100,12 @@ def systems(clips: List[str], out: str, method: str, ffmpeg: Optional[str]) -> D
             if stats.returncode != 0:
                 raise RuntimeError(f"vid.stab failed on {clip}: {stats.stderr[-2000:]}")
 
-    def batch(devices: int) -> Callable[[], None]:
+    def batch(devices: int, *extra: str) -> Callable[[], None]:
         return lambda: run([sys.executable, "-m", "stn_stab", "batch", *clips, "-o", out, "--method", method,
-                            "--devices", str(devices), "--accelerator", "cpu", "--quiet"])
+                            "--devices", str(devices), "--accelerator", "cpu", "--quiet", *extra])
 
     found: Dict[str, Callable[[], None]] = {"loop stabilize": loop_stabilize, "batch 1 process": batch(1),
+                                            "batch 1 process, 1 thread": batch(1, "--torch-threads", "1"),
                                             "batch 2 processes": batch(2)}
     if ffmpeg is not None:
         found["loop vid.stab"] = loop_vidstab
@@ -129,9 +133,16 @@ def main(argv: Optional[Sequence[str]] = None) -> str:
         runs = systems(clips, os.path.join(workdir, "out"), args.method, find_ffmpeg())
         chosen = [name for name in args.systems if name in runs]
         walls: Dict[str, List[float]] = {name: [] for name in chosen}
+        in_files: Dict[str, List[float]] = {name: [] for name in chosen}
+        manifest = os.path.join(workdir, "out", "manifest.jsonl")
         for round_index in range(args.rounds):
             for name in chosen:
                 walls[name].append(timed(runs[name]))
+                if name.startswith("batch"):
+                    rows = [json.loads(line) for line in open(manifest)]
+                    if len(rows) != len(clips) or any(r["status"] != "done" for r in rows):
+                        raise RuntimeError(f"{name}: not every clip done: {rows}")
+                    in_files[name].append(sum(r["seconds"] for r in rows))
                 print(f"round {round_index + 1}: {name}: {walls[name][-1]:.2f} s", flush=True)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
@@ -139,11 +150,14 @@ def main(argv: Optional[Sequence[str]] = None) -> str:
     peer = median.get("loop vid.stab")
     lines = [f"{args.clips} clips of {args.frames} frames at {args.width}x{args.height}, {args.method}, "
              f"{os.cpu_count()} cores, median of {args.rounds} round(s)", "",
-             "| system | wall s | clips / min | vs vid.stab loop | rounds (s) |", "|:---|---:|---:|---:|:---|"]
+             "| system | wall s | clips / min | vs vid.stab loop | files' own s | rounds (s) |",
+             "|:---|---:|---:|---:|---:|:---|"]
     for name in chosen:
         speed = f"{peer / median[name]:.2f}x" if peer else "-"
         rounds = ", ".join(f"{w:.1f}" for w in walls[name])
-        lines.append(f"| {name} | {median[name]:.1f} | {args.clips / median[name] * 60:.1f} | {speed} | {rounds} |")
+        own = f"{statistics.median(in_files[name]):.1f}" if in_files[name] else "-"
+        lines.append(f"| {name} | {median[name]:.1f} | {args.clips / median[name] * 60:.1f} | {speed} | {own} | "
+                     f"{rounds} |")
     table = "\n".join(lines)
     print(table)
     if args.out:
