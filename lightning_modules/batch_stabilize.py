@@ -21,10 +21,10 @@ case be harmless: the video is written atomically with the same bytes, and the m
 from __future__ import annotations
 
 import contextlib
-import io
 import json
 import os
 import time
+import warnings
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence
 
 import lightning as L
@@ -48,51 +48,48 @@ MANIFEST_NAME = "manifest.jsonl"
 def stabilize_one(input: str, output: str, options: Mapping[str, Any]) -> Dict[str, Any]:
     """Stabilise the video file ``input`` into ``output``; every failure is returned, not raised.
 
-    The single place where the batch command calls the stabiliser: for now it runs the ``stabilize`` command in
-    this process (``stn_stab.cli.stabilize.main``), which writes ``output`` atomically; it is meant to become a
-    call of the file API (``stn_stab.stabilize_file``).
+    The single place where the batch command calls the stabiliser: the file API
+    (:func:`stn_stab.pipeline.stabilize_file`), which writes ``output`` atomically.
 
     Args:
         input: the video to read.
         output: the video to write (replaced only on success).
-        options: the ``stabilize`` command's options by their long names with ``_`` for ``-`` (``method``,
-            ``filter`` or ``filter_name``, ``level``, ``crop``, ``crf``, ``device``, ``batch_size``...); ``None``
-            values are left out (the command's default).
+        options: :class:`~stn_stab.pipeline.StabilizeOptions` fields by name (``method``, ``filter_name``,
+            ``level``, ``crop``, ``crf``, ``device``, ``batch_size``...); ``None`` values are left out (the
+            default), except where ``None`` is the field's own default.
 
     Returns:
         ``{"status": "done" | "failed", "frames": int | None, "seconds": float, "crop": {"size_in": [w, h],
         "size_out": [w, h]} | None, "warnings": [str], "error": str | None}``.
 
     Raises:
-        KeyboardInterrupt: the run was interrupted (Ctrl-C, or SIGTERM / SIGHUP while it ran): the batch stops.
+        KeyboardInterrupt: the run was interrupted: the batch stops.
     """
-    from stn_stab.cli import stabilize  # the command line's parser, on first use
-    from stn_stab.io import probe_video
+    from stn_stab.pipeline import StabilizeOptions, stabilize_file
+    from stn_stab.pipeline.errors import one_line
 
-    argv = [os.fspath(input), "-o", os.fspath(output), "--quiet"]
-    for name, value in options.items():
-        if value is None:
-            continue
-        flag = "--filter" if name == "filter_name" else "--" + name.replace("_", "-")
-        argv += [flag, str(value)]
-    out, err = io.StringIO(), io.StringIO()
+    given = {name: value for name, value in options.items() if value is not None}
     start = time.perf_counter()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = stabilize.main(argv)
-    seconds = time.perf_counter() - start
-    lines = err.getvalue().splitlines()
-    if code == 130 or code > 128:  # interrupted, or a stop signal: not this file's failure
-        raise KeyboardInterrupt(lines[-1] if lines else f"exit code {code}")
-    warnings = [line.removeprefix("stn-stab: warning: ") for line in lines if line.startswith("stn-stab: warning: ")]
-    row: Dict[str, Any] = {"status": DONE if code == 0 else FAILED, "frames": None, "seconds": round(seconds, 3),
-                           "crop": None, "warnings": warnings, "error": None}
-    if code != 0:
-        errors = [line.removeprefix("stn-stab: ") for line in lines if not line.startswith("stn-stab: warning: ")]
-        row["error"] = "; ".join(errors) or f"exit code {code}"
+    row: Dict[str, Any] = {"status": FAILED, "frames": None, "seconds": 0.0, "crop": None, "warnings": [],
+                           "error": None}
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the report carries them
+            report = stabilize_file(input, output, StabilizeOptions.make(**given))
+    except KeyboardInterrupt:
+        raise
+    except Exception as err:  # noqa: BLE001 - one file's failure, whatever it is, is recorded, never fatal
+        row["error"] = one_line(err)
+        row["seconds"] = round(time.perf_counter() - start, 3)
         return row
-    info_in, info_out = probe_video(input), probe_video(output)
-    row["frames"] = info_out.num_frames
-    row["crop"] = {"size_in": [info_in.width, info_in.height], "size_out": [info_out.width, info_out.height]}
+    row["seconds"] = round(time.perf_counter() - start, 3)
+    row["warnings"] = list(report.warnings)
+    if not report.ok:
+        row["error"] = report.error
+        return row
+    row["status"] = DONE
+    row["frames"] = report.frames
+    row["crop"] = {"size_in": list(report.size_in), "size_out": list(report.size_out)}
     return row
 
 
