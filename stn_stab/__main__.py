@@ -49,7 +49,7 @@ def console_main() -> None:
     (:func:`stn_stab.cli.process.tune_command_line_process`), :func:`main`, then a quick exit.
 
     By the time :func:`main` returns, every output is closed and renamed. Tearing the interpreter down after
-    that (torch's modules and libraries) took 0.4-0.5 s, 7 % of stabilising a 10 s 720p clip, so the process
+    that (torch's modules and libraries) is a noticeable part of a short run's wall time, so the process
     runs the ``atexit`` callbacks, flushes stdout and stderr, and ends with ``os._exit``. Usage errors
     (``SystemExit`` from argparse) exit the ordinary way.
     """

@@ -146,7 +146,8 @@ class StabilizerModule(nn.Module):
             shift = stable_homo_cur[:, :2, 2] / stable_homo_cur[:, 2:3, 2]
             moved = integer_translate(frames, shift)
             return moved[..., top:top + out_h, left:left + out_w]
-        # warp straight into the cropped window: the same pixels as warp-then-crop, 19 % less work
+        # warp straight into the cropped window: the same pixels as warp-then-crop, without computing the pixels
+        # the crop drops
         crop_homo = axis_affine(1.0, -float(left), 1.0, -float(top), stable_homo_cur)
         return homography_warp(frames, crop_homo @ stable_homo_cur, (out_h, out_w), "bilinear", "zeros")
 

@@ -64,7 +64,7 @@ def _gaussian_blur(images: Tensor, sigmas: Tensor) -> Tensor:
 def _binomial_blur(image: Tensor) -> Tensor:
     """The 3x3 binomial filter ``[1, 2, 1]^T [1, 2, 1] / 16`` (a Gaussian of sigma ~0.7 px) on ``(C, H, W)``.
 
-    Written with slices because on CPU it is ~10x faster than a convolution or pooling call on one image.
+    Written with slices because on CPU that is much faster than a convolution or pooling call on one image.
     """
     padded = torch.nn.functional.pad(image[None], [1, 1, 1, 1], mode="replicate")[0]
     rows = padded[..., :-2, :] + 2.0 * padded[..., 1:-1, :] + padded[..., 2:, :]
@@ -205,8 +205,8 @@ def dead_leaves(height: int, width: int, generator: torch.Generator, n_shapes: O
     strength, so that surfaces are not flat.
 
     Shapes are rasterised on 8x8 tiles: each shape is only tested on the tiles its bounding box touches, and
-    the front-most shape of every pixel is found with one ``scatter_reduce``. A 240x320 image took 11-30 ms on one
-    core of the 2-core VMs measured, a seventh of the time of testing each shape on the whole image.
+    the front-most shape of every pixel is found with one ``scatter_reduce``: much faster than testing each shape
+    on the whole image.
 
     Args:
         height: image height ``H`` in pixels.

@@ -1,9 +1,8 @@
 """Decode a video in a forked child process into shared memory: reading ahead without sharing the GIL (Linux).
 
 The CLI decodes the motion pass's frames while torch loads (:mod:`stn_stab.motion_input`). In a thread of the
-same process, the import and the decoding take turns at the GIL: on a 2-core machine the import of a 10 s 720p
-run took 1.65-1.85 s instead of 1.3-1.45 s alone, and only 175-185 of its 300 frames were decoded by then.
-In a child process, both run at full speed: the whole clip is decoded before the import ends, and torch then
+same process, the import and the decoding take turns at the GIL: the import slows down and only part of the
+clip is decoded by the time it ends. In a child process, both run at full speed: the whole clip is decoded before the import ends, and torch then
 has both cores from the motion pass's first batch.
 
 The child writes each frame into a ring of slots in an anonymous shared mapping (not ``/dev/shm``, which
@@ -140,7 +139,7 @@ class DecodingProcess:
             raise ValueError("the tail_decoder must read the same file")
         self.decoder = decoder
         self._tail_decoder = tail_decoder
-        # the mapping is sized by the images: 31 MB of motion slots for 720p shrunk by 3, plus the tail budget
+        # the mapping is sized by the images: the motion slots at their shrunk size, plus the tail budget
         tail_shape = tail_decoder.image_shape if tail_decoder is not None else (0,)
         num_tail = tail_bytes // _Slots.slot_bytes(tail_shape) if tail_decoder is not None else 0
         frames_bytes = ahead * _Slots.slot_bytes(decoder.image_shape)

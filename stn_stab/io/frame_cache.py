@@ -1,8 +1,7 @@
 """The last decoded frames of one pass over a video, kept for the next pass within a memory budget (PyAV; no torch).
 
-The CLI reads its input twice: the motion pass, then the render pass. Decoding a 720p H.264 frame costs about
-3 ms of a core, so a short clip's second decode is ~0.9 s of a 10 s 720p clip's ~6.5 s on 2 cores. The
-motion pass's decoder can instead keep each decoded :class:`av.VideoFrame` (its buffers are reference-counted:
+The CLI reads its input twice: the motion pass, then the render pass. Decoding is a sizeable part of a short
+clip's run, so decoding it a second time is worth avoiding. The motion pass's decoder can instead keep each decoded :class:`av.VideoFrame` (its buffers are reference-counted:
 keeping one copies nothing). The cache keeps the *last* frames that fit the budget, dropping the oldest as new
 ones arrive. The render pass then decodes only the frames before those again and converts the kept ones
 (:meth:`~stn_stab.io.decoding.FrameDecoder.replay`), with no seeking: it stops decoding where the kept frames
@@ -49,8 +48,8 @@ def frame_cache_budget(info: "VideoInfo", max_bytes: int, seconds: float = DEFAU
                        frame_size: Optional[int] = None) -> int:
     """A frame cache's budget sized from the input: ``seconds`` of its frames, at most ``max_bytes``.
 
-    A fixed budget makes the peak memory grow with the video's length until the cache is full (a 5 s clip
-    filled less of 320 MB than a 60 s one); a budget of a few seconds of frames is full for every clip longer
+    A fixed budget makes the peak memory grow with the video's length until the cache is full (a short clip
+    fills less of it than a long one); a budget of a few seconds of frames is full for every clip longer
     than that, so the peak is flat from there on, and smaller for small frames.
 
     Args:

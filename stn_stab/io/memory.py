@@ -2,9 +2,9 @@
 
 A streaming pass allocates and frees the same few megabyte-sized temporaries per batch, while a handful of
 small results (one per batch) live on. glibc's dynamic mmap threshold soon serves those temporaries from the
-heap, and the long-lived small blocks between the freed ones keep the heap from shrinking: measured on the
-motion pass, resident memory grew by ~60 KB per 720p frame (864 MB after 10 s, 949 MB after 60 s, 1174 MB after
-120 s). ``malloc_trim(0)`` every few dozen frames returns the free pages, whatever their place in the heap.
+heap, and the long-lived small blocks between the freed ones keep the heap from shrinking: without a trim the
+motion pass's resident memory grows with the video's length. ``malloc_trim(0)`` every few dozen frames returns
+the free pages, whatever their place in the heap.
 """
 
 import ctypes

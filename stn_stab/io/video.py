@@ -365,7 +365,7 @@ class VideoWriter:
             stream.pix_fmt = pix_fmt
             if codec in _CRF_CODECS:
                 # frame-parallel encoding, as the ffmpeg command line does (PyAV's default is slice threads):
-                # 720p x264 veryfast encodes ~20 % faster on 2 cores
+                # x264 encodes faster that way on few cores
                 stream.codec_context.thread_type = "FRAME"
             if self.sample_aspect_ratio is not None:
                 stream.codec_context.sample_aspect_ratio = self.sample_aspect_ratio
@@ -513,7 +513,7 @@ class VideoWriter:
     def _encode(self, images: np.ndarray, pix_fmt: str, pts: Optional[List[int]]) -> None:
         self._with_pts = pts is not None
         # packed I420 goes to the encoder as it is, without a copy (x264 copies each picture into frames of its
-        # own): the same bytes out, one copy of every frame less (measured: within the noise end to end)
+        # own): the same bytes out, one copy of every frame less
         make_frame = av.VideoFrame.from_numpy_buffer if pix_fmt == "yuv420p" else av.VideoFrame.from_ndarray
         try:
             for i in range(images.shape[0]):

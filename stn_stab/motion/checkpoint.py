@@ -64,8 +64,8 @@ def load_localization(path: Optional[str] = None, map_location: str = "cpu") -> 
         if not isinstance(blob, dict) or blob.get("format") != FORMAT:
             raise ValueError(f"{path} is not a {FORMAT} checkpoint")
         config, state = blob["config"], blob["state_dict"]
-    # built on the meta device, then given the stored tensors: no random initialisation to overwrite (about 20 ms
-    # of a command-line run's start-up)
+    # built on the meta device, then given the stored tensors: no random initialisation to overwrite (it would
+    # only add to a command-line run's start-up)
     with torch.device("meta"):
         net = LocalizationNet(**config)
     net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()},

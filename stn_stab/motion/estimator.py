@@ -66,8 +66,8 @@ class MotionEstimator(nn.Module):
       and the whole frame in one tensor (:func:`stn_stab.motion.full_frame.pack_prepared`), and
       :meth:`estimate_pairs` gives homographies in the whole frame's normalised coordinates;
     * ``full_frame=False`` (default): on the 160x120 crop (:func:`stn_stab.motion.refine.lucas_kanade_refine`);
-      prepared frames and estimates are the network's. About 3.5x faster (720p: 4-6 against 18 ms per frame
-      on 2 cores); the translation part it estimates is as good on our clips, only rotation and zoom suffer
+      prepared frames and estimates are the network's. Several times faster (docs/benchmarks.md, "Motion
+      on video"); the translation part it estimates is as good on our clips, only rotation and zoom suffer
       from a moving object in the crop. :func:`stn_stab.systems.build_stabilizer` picks per system.
 
     :meth:`prepare`, :meth:`estimate_pairs` and :meth:`to_pixels` always go together, whatever the mode.
@@ -86,8 +86,7 @@ class MotionEstimator(nn.Module):
         loss: the M-estimator of the Gauss-Newton refinement's per-pixel IRLS weights
             (:func:`stn_stab.motion.refine.robust_weights`): ``"geman_mcclure"`` (default) or ``"tukey"``
             (redescending, with the pair's own MAD scale: pixels of objects that move on their own stop pulling
-            once the estimate is near the background's motion), or ``"huber"`` (a fixed threshold; the earlier
-            default). The choice was measured by ``bench/bench_motion_video.py`` (docs/benchmarks.md, "Motion on
+            once the estimate is near the background's motion), or ``"huber"`` (a fixed threshold). The choice was measured by ``bench/bench_motion_video.py`` (docs/benchmarks.md, "Motion on
             video").
 
     Confidence: :meth:`forward_with_confidence` and :meth:`estimate_pairs_with_confidence` also return, per

@@ -61,8 +61,8 @@ def _box_mean(images: Tensor, window: int) -> Tensor:
     """Mean over ``window x window`` boxes (no padding), per channel, from running sums.
 
     Separable and O(1) per pixel: a row of box sums is the difference of two running sums, and so is a
-    column. On the CPU this is ~10x faster than ``avg_pool2d`` with a 9x9 kernel (which was most of the
-    whole-frame preparation's time) and ~5x faster than two grouped 1-D convolutions. The running sums run
+    column. On the CPU this is much faster than ``avg_pool2d`` with a 9x9 kernel (which dominated the
+    whole-frame preparation) and than two grouped 1-D convolutions. The running sums run
     over at most a row or column of the small whole-frame image, so float32 keeps ~1e-7 of the values.
     """
     sums = F.pad(images, [1, 0, 0, 0]).cumsum(dim=-1)

@@ -162,8 +162,8 @@ class LocalizationNet(nn.Module):
     @torch.jit.export
     def forward_prepared(self, ref_prepared: Tensor, cur_prepared: Tensor) -> Tensor:
         """Raw outputs ``(B, 8)`` for inputs already passed through :func:`prepare_frames`."""
-        # channels-last: oneDNN's CPU convolutions run ~11 % faster on it (2 cores, batches of 8: 0.29 against
-        # 0.33 s per 300 pairs); the same values, as the layout does not change the logical order
+        # channels-last: oneDNN's CPU convolutions run faster on it; the same values, as the layout does not
+        # change the logical order
         x = torch.cat([ref_prepared, cur_prepared], dim=1).contiguous(memory_format=torch.channels_last)
         return self.head(self.features(x))
 
@@ -215,10 +215,10 @@ def fold_batch_norms(net: LocalizationNet, inplace: bool = False) -> Localizatio
 
     In eval mode a BatchNorm is an affine map per channel, so ``conv`` then ``bn`` is one convolution with
     scaled weights and a bias (``torch.nn.utils.fusion.fuse_conv_bn_eval``); the BatchNorm becomes an identity.
-    The same outputs up to float rounding, from the running statistics; about 10 % less of the motion pass's
-    time (the BatchNorms took 88 of 843 ms of its CPU time on 300 720p frames). For inference only: the copy
-    is in eval mode and has no BatchNorm left to train. ``net`` itself is not changed unless ``inplace`` (which
-    saves the copy: ~20 ms of a command-line run's start-up).
+    The same outputs up to float rounding, from the running statistics, without the BatchNorms' share of the
+    motion pass's time. For inference only: the copy is in eval mode and has no BatchNorm left to train.
+    ``net`` itself is not changed unless ``inplace`` (which saves the copy's time at a command-line run's
+    start-up).
 
     Raises:
         TypeError: ``net`` is not a :class:`LocalizationNet`.

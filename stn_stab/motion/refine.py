@@ -1,7 +1,8 @@
 """Direct (Lucas-Kanade / Gauss-Newton) refinement of the STN's estimate, as a differentiable layer.
 
 The localisation network gives a robust estimate from any starting point, but regressing 8 numbers from
-a 160x120 pair has a floor of about a pixel. Starting from it, a few Gauss-Newton steps on the
+a 160x120 pair has an accuracy floor near a pixel (docs/benchmarks.md, "Motion estimation accuracy, image
+pairs"). Starting from it, a few Gauss-Newton steps on the
 photometric error between ``ref`` and the warped ``cur`` reach sub-pixel accuracy (the classical
 complement of a learned initialisation, as in CLKN / deep Lucas-Kanade). Each step is plain torch
 (warp, gradients, an 8x8 solve), so gradients still flow back to the network.
@@ -23,7 +24,7 @@ from stn_stab.geometry import normalized_from_pixel_matrix, pixel_from_normalize
 
 def _smooth(images: Tensor) -> Tensor:
     # binomial 5-tap blur (sigma ~1 px): widens the basin of convergence and tames noise. As sums of shifted
-    # slices: on single-channel images that is ~6x faster than conv2d on the CPU (oneDNN), same values.
+    # slices: on single-channel images that is faster than conv2d on the CPU (oneDNN), with the same values.
     x = F.pad(images, [2, 2, 2, 2], mode="replicate")
     x = (x[..., :-4] + x[..., 4:] + 4.0 * (x[..., 1:-3] + x[..., 3:-1]) + 6.0 * x[..., 2:-2]) / 16.0
     return (x[..., :-4, :] + x[..., 4:, :] + 4.0 * (x[..., 1:-3, :] + x[..., 3:-1, :]) + 6.0 * x[..., 2:-2, :]) / 16.0
@@ -199,12 +200,10 @@ def lucas_kanade_refine(ref_prepared: Tensor, cur_prepared: Tensor, ref_homo_cur
         max_shift: a refinement that moves a corner further than this (normalised units; 0.1 = 8 px at
             160 px) is treated as diverged and the initial estimate is kept.
         fine_stride: pixel stride of the full-resolution steps. 2 (a quarter of the pixels) measured the
-            same mean corner error on 300 skimage pairs per condition (0.422 / 0.712 / 0.517 / 0.453 px
-            against 0.421 / 0.718 / 0.517 / 0.452 px with every pixel; clean / dark / blurred / low contrast)
-            at about half the refinement's time.
-        coarse_stride: the same for the half-resolution steps. 2 measured 0.401 / 0.710 / 0.498 / 0.434 px on
-            600 other skimage pairs per condition (seed 1), against 0.400 / 0.714 / 0.498 / 0.425 px with every
-            pixel, and took 35 % less of the refinement's time (batches of 32 pairs, 2 cores).
+            same mean corner error as every pixel on the skimage pairs of ``bench/bench_alignment.py``, in less
+            of the refinement's time.
+        coarse_stride: the same for the half-resolution steps; 2 likewise kept the corner error and saved
+            time.
         loss: the M-estimator of the IRLS weights, ``"huber"``, ``"tukey"`` or ``"geman_mcclure"``
             (:func:`robust_weights`).
 
@@ -272,9 +271,8 @@ def dominant_motion_refine(ref_full: Tensor, cur_full: Tensor, ref_homo_cur_norm
             starting value.
         cost_clip: truncation of the residual in the selection cost (in the images' units).
         fine_stride: pixel stride of the full-resolution step; the selection cost always uses every pixel (with
-            the cost strided too, close costs flipped the choice on 2 frames of bikes). 2 measured the same mean
-            corner error on 300 skimage pairs per condition (0.207 / 0.650 / 0.205 / 0.244 px against 0.207 /
-            0.648 / 0.204 / 0.243 px with every pixel; clean / dark / blurred / low contrast).
+            the cost strided too, close costs flipped the choice on a few frames of bikes). 2 measured the same
+            mean corner error as every pixel on the skimage pairs of ``bench/bench_alignment.py``.
         loss: the M-estimator of the IRLS weights (:func:`robust_weights`); the selection cost is the same.
 
     Returns:

@@ -196,9 +196,8 @@ def smooth_detrended(path: Tensor, smoother: nn.Module, end_pad: int) -> Tensor:
     Butterworth, reflection for Gaussian) makes the smoothed path pass through, or near, the first and last
     frames' *shaky* positions, so the shake of the frames near both ends stays (about a second's worth at
     Table 7.1's levels). Here the path is assumed to go on along its straight line: a pan stays a pan and a
-    still camera stays still up to the ends. Measured in memory on the 5-clip dataset with the shipped
-    estimator, against the line through the end points and the filters' own padding: mean SSIM 0.776 -> 0.817
-    (homography-filter), 0.724 -> 0.754 (translation-filter); each clip gained.
+    still camera stays still up to the ends. On the 5-clip dataset it raised SSIM on every clip, against both
+    the line through the end points and the filters' own padding (docs/benchmarks.md, "Dataset evaluation").
     """
     trend = least_squares_trend(path)
     residual = path - trend

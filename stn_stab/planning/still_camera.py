@@ -2,29 +2,10 @@
 meant to stand still (a tripod, a hand held still)? Then the best target is that one position.
 
 A low-pass filter keeps the part of the shake below its cut-off: on a still camera that is all the filter leaves
-wrong. Locking the view to the path's mean removes it too. Measured in memory (shipped estimator, our
-end handling, homography-filter) on still cameras shaken as Algorithm 1 does: SSIM 0.797 -> 0.844 (procedural),
-0.941 -> 0.984 and 0.882 -> 0.941 (a bikes and a carphone frame repeated). On a moving camera it would undo the
-intended motion (carphone: 0.820 -> 0.736), so the lock needs a path that stays still after smoothing.
-
-Largest deviation of the smoothed similarity path from its mean (x, y as % of width / height, angle, scale), on
-the 5-clip dataset of docs/benchmarks.md, the two still clips made from the shared clips, and 12 more procedural
-clips (`make-dataset --procedural 6`: seed 5 with the default shake; seed 6 with +-2 deg, 5 % shift):
-
-| clip | x | y | angle | scale | locked |
-|:---|---:|---:|---:|---:|:---|
-| procedural still | 0.24 % | 0.40 % | 0.15 deg | 0.24 % | yes |
-| bikes frame, still | 0.54 % | 0.73 % | 0.19 deg | 0.47 % | yes |
-| carphone frame, still | 0.54 % | 0.49 % | 0.16 deg | 0.29 % | yes |
-| procedural still, seed 5 (2 clips) | 1.01, 0.69 % | 0.47, 0.90 % | 0.08, 0.19 deg | 0.18, 0.31 % | yes |
-| procedural still, strong shake (2 clips) | 0.71, 0.77 % | 0.95, 0.68 % | 0.69, 0.44 deg | 0.24, 0.25 % | no, yes |
-| carphone (hand-held, car) | 1.53 % | 0.69 % | 0.66 deg | 1.50 % | no |
-| bikes (follows riders) | 3.53 % | 5.55 % | 3.68 deg | 5.86 % | no |
-| procedural pans (10 clips) | >= 4 % in x or y | | | | no |
-
-A clip is still only when all four deviations are within the thresholds below. Carphone, the moving clip closest
-to still, is outside three of them. The strongly shaken still clip that is not locked falls back to the filter,
-which is what it got before the lock existed.
+wrong. Locking the view to the path's mean removes it too, and raised SSIM on every still clip measured. On a
+moving camera it would undo the intended motion, so the lock needs a path that stays still after smoothing.
+The thresholds below sit between the still and the moving clips' largest deviations (docs/benchmarks.md, "Still
+cameras made from the shared clips"); a still clip shaken too strongly falls back to the filter.
 """
 
 import math

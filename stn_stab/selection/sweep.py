@@ -47,7 +47,7 @@ class VideoSweep(NamedTuple):
     sweep_seconds: float
 
 
-#: which candidates get an SSIM (it costs ~4x the rest of a candidate's scoring on a CPU)
+#: which candidates get an SSIM (on a CPU it costs several times the rest of a candidate's scoring)
 SSIM_MODES: Tuple[str, ...] = ("picks", "all", "none")
 
 

@@ -23,8 +23,8 @@ def butterworth_coefficients(order: int, cutoff_hz: float, fps: float = DEFAULT_
     """Design a digital Butterworth low-pass: ``scipy.signal.butter(order, cutoff_hz / (fps / 2))``.
 
     The same design as scipy's (analog prototype poles, pre-warped bilinear transform), written out with numpy:
-    importing ``scipy.signal`` takes about 1.4 s, an eighth of the CLI's whole run on a 10 s 720p clip. The
-    tests check it against ``scipy.signal.butter``.
+    importing ``scipy.signal`` would be a sizeable part of a short CLI run's start-up. The tests check it against
+    ``scipy.signal.butter``.
 
     Args:
         order: filter order, >= 1.

@@ -97,7 +97,7 @@ def _half_shift_plane(plane: np.ndarray, dx2: int, dy2: int, out: np.ndarray, fi
     # out[y, x] = plane[y - dy2 / 2, x - dx2 / 2], bilinear, fill outside: a shift by half samples (a whole-pixel
     # luma shift on the chroma grid). An odd half is the rounded mean of the two neighbouring samples (of four
     # when both are odd); cv2.warpPerspective gives the same up to 1 (its coordinates carry float noise), in
-    # 2-20x the time
+    # several times the time
     odd_x, odd_y = dx2 % 2, dy2 % 2
     if not (odd_x or odd_y):
         _shift_plane(plane, dx2 // 2, dy2 // 2, 0, 0, out, fill)
