@@ -2,8 +2,8 @@
 
 The CLI decodes the motion pass's frames while torch loads (:mod:`stn_stab.motion_input`). In a thread of the
 same process, the import and the decoding take turns at the GIL: the import slows down and only part of the
-clip is decoded by the time it ends. In a child process, both run at full speed: the whole clip is decoded before the import ends, and torch then
-has both cores from the motion pass's first batch.
+clip is decoded by the time it ends. In a child process, both run at full speed: the whole clip is decoded
+before the import ends, and torch then has both cores from the motion pass's first batch.
 
 The child writes each frame into a ring of slots in an anonymous shared mapping (not ``/dev/shm``, which
 containers often keep small) and announces it on a pipe; the parent acknowledges each frame it is done with

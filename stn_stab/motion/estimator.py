@@ -86,8 +86,8 @@ class MotionEstimator(nn.Module):
         loss: the M-estimator of the Gauss-Newton refinement's per-pixel IRLS weights
             (:func:`stn_stab.motion.refine.robust_weights`): ``"geman_mcclure"`` (default) or ``"tukey"``
             (redescending, with the pair's own MAD scale: pixels of objects that move on their own stop pulling
-            once the estimate is near the background's motion), or ``"huber"`` (a fixed threshold). The choice was measured by ``bench/bench_motion_video.py`` (docs/benchmarks.md, "Motion on
-            video").
+            once the estimate is near the background's motion), or ``"huber"`` (a fixed threshold). The choice
+            was measured by ``bench/bench_motion_video.py`` (docs/benchmarks.md, "Motion on video").
 
     Confidence: :meth:`forward_with_confidence` and :meth:`estimate_pairs_with_confidence` also return, per
     frame pair, the share of the refinement's pixels whose photometric residual at the estimate is small (in
