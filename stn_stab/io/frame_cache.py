@@ -1,14 +1,14 @@
 """The last decoded frames of one pass over a video, kept for the next pass within a memory budget (PyAV; no torch).
 
-The CLI reads its input twice: the motion pass, then the render pass. Decoding is a sizeable part of a short
-clip's run, so decoding it a second time is worth avoiding. The motion pass's decoder can instead keep each
-decoded :class:`av.VideoFrame` (its buffers are reference-counted: keeping one copies nothing). The cache keeps the *last* frames that fit the budget, dropping the oldest as new
-ones arrive. The render pass then decodes only the frames before those again and converts the kept ones
-(:meth:`~stn_stab.io.decoding.FrameDecoder.replay`), with no seeking: it stops decoding where the kept frames
-begin. A video that fits is decoded once; a longer one saves the decoding of its last ``max_bytes`` of frames.
-The memory held is the budget (or the whole video, if smaller) whatever the video's length; a budget sized
-from the input (:func:`frame_cache_budget`: a few seconds of its frames) is full for every clip longer than
-that, so the peak memory does not grow with the length.
+The CLI reads its input twice: the motion pass, then the render pass. Decoding is a sizeable part of a short clip's
+run, so decoding it a second time is worth avoiding. The motion pass's decoder can instead keep each decoded
+:class:`av.VideoFrame` (its buffers are reference-counted: keeping one copies nothing). The cache keeps the *last*
+frames that fit the budget, dropping the oldest as new ones arrive. The render pass then decodes only the frames
+before those again and converts the kept ones (:meth:`~stn_stab.io.decoding.FrameDecoder.replay`), with no seeking:
+it stops decoding where the kept frames begin. A video that fits is decoded once; a longer one saves the decoding
+of its last ``max_bytes`` of frames. The memory held is the budget (or the whole video, if smaller) whatever the
+video's length; a budget sized from the input (:func:`frame_cache_budget`: a few seconds of its frames) is full for
+every clip longer than that, so the peak memory does not grow with the length.
 """
 
 import collections
