@@ -228,7 +228,7 @@ def feature_displacement(
     the detected one (forward-backward check: lost or mismatched features fail it), and the feature lies at
     least ``border_margin`` pixels (half the window by default) inside both frames, where the window sees
     only image content (see :func:`~stn_stab.metrics.functional._features.track_features`). A known integer
-    shift is then measured to about 0.01 px. Per frame the mean over tracks of ``|x_st - x_gt|`` and
+    shift is then recovered to a small fraction of a pixel. Per frame the mean over tracks of ``|x_st - x_gt|`` and
     ``|y_st - y_gt|`` (pixels) is taken, then the mean over frames. Frames without any valid track are skipped
     and counted.
 
