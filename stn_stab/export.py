@@ -79,7 +79,7 @@ def export_program(module: StabilizerModule, path: str, shape: Tuple[int, int, i
     """``torch.export`` ``module`` for clips of ``shape = (T, H, W)`` and save it to ``path`` (a ``.pt2``).
 
     The file holds the graph, the weights and the constants, not the example clip it was traced with (which
-    ``torch.export.save`` stores by default: a whole clip of raw frames, far larger than the weights).
+    ``torch.export.save`` stores by default: a whole clip of raw frames, most of the file; docs/embedding.md).
 
     Returns:
         The exported program; ``program.module()(video)`` runs it.
