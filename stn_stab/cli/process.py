@@ -1,16 +1,16 @@
 """Process-wide settings of the command line: what the ``stn-stab`` process, which owns its process, sets before it
 imports numpy, OpenCV or torch. The library sets none of these; an application that embeds it keeps its own.
 
-Both were measured on ``stn-stab stabilize`` of a 10 s 720p clip on a 2-core VM (docs/benchmarks.md):
+Both were measured end to end on ``stn-stab stabilize`` (docs/benchmarks.md, "Speed and memory"):
 
 - **One OpenBLAS thread.** numpy starts OpenBLAS's thread pool when it is imported. The command line does no
   sizeable linear algebra in numpy (the path filters run on a few hundred samples; torch has its own threads),
-  and starting the pool cost 0.15-0.25 CPU-seconds, on the core that the decoder wants. It also means that no BLAS
+  and starting the pool costs CPU time on the core that the decoder wants. It also means that no BLAS
   thread is alive when the decoder process is forked (Python 3.12 warns about forking a threaded process).
 - **No transparent huge pages.** x264 asks for huge pages for its frame buffers (``madvise``), and numpy for
-  arrays of 4 MB and more. Zeroing a 2 MB page on its first touch was slow on the VM (0.4-0.5 CPU-seconds of
-  kernel time as the render pass started, with a core idle meanwhile); with 4 KB pages that cost goes. 8
-  interleaved pairs: 7.32 against 7.90 s (median), 7 pairs of 8 faster. The setting is inherited by every child
+  arrays of 4 MB and more. On virtual machines that hand freed memory back to their host, zeroing a huge page on
+  its first touch is slow (kernel time as the render pass starts, with a core idle meanwhile); with 4 KB pages
+  that cost goes, and the command ran faster in interleaved pairs. The setting is inherited by every child
   process, the programs that ``stn-stab evaluate`` runs as peers (ffmpeg) included.
 """
 

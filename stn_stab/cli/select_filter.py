@@ -62,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="'estimated' (the STN, as the thesis) or 'true' (params.csv; procedural videos)")
     parser.add_argument("--ssim", default="picks",
                         help="SSIM vs GT for 'picks' (the oracle, default and auto choices; the default), 'all' "
-                             "(about 4x slower on a CPU) or 'none'")
+                             "(much slower: every candidate rendered) or 'none'")
     parser.add_argument("--max-videos", type=int, default=None, help="use only the first N videos")
     parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each video")
     parser.add_argument("--batch-size", type=int, default=16, help="frames per batch (16)")
