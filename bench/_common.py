@@ -8,19 +8,20 @@ from __future__ import annotations
 import json
 import os
 import platform
-import re
 import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
-from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 from kornia.filters import gaussian_blur2d
 from torch import Tensor
+
+# one command's wall time and peak memory, measured as `stn-stab evaluate` measures its runs (re-exported)
+from stn_stab.evaluation.process import ProcessStats, run_measured  # noqa: F401
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHARED_CLIPS = os.path.join(os.path.dirname(REPO_ROOT), "shared", "data", "clips")
@@ -142,71 +143,6 @@ def median_seconds(run: Callable[[], Any], repeats: int = 3, warmup: int = 0) ->
     return statistics.median(times), first
 
 
-class ProcessStats(NamedTuple):
-    """What :func:`run_measured` measured about one command: wall time, peak memory, exit status."""
-
-    wall_s: float
-    peak_rss_mb: float
-    returncode: int
-    stderr: str
-    rss_source: str
-
-
-_TIME_RSS = re.compile(r"Maximum resident set size \(kbytes\):\s*(\d+)")
-
-
-def run_measured(cmd: Sequence[str], env: Optional[Dict[str, str]] = None,
-                 cwd: Optional[str] = None) -> ProcessStats:
-    """Run ``cmd`` to completion; wall time and peak resident memory of it and its children.
-
-    Peak RSS comes from ``/usr/bin/time -v`` when present, else from polling with ``psutil`` (every
-    50 ms), else from ``resource.getrusage(RUSAGE_CHILDREN)`` (the largest child so far in this process,
-    so only reliable while it grows).
-    """
-    full_env = dict(os.environ)
-    full_env.update(env or {})
-    gnu_time = "/usr/bin/time"
-    if os.path.exists(gnu_time):
-        start = time.perf_counter()
-        proc = subprocess.run([gnu_time, "-v", *cmd], env=full_env, cwd=cwd, capture_output=True, text=True)
-        wall = time.perf_counter() - start
-        match = _TIME_RSS.search(proc.stderr)
-        rss = int(match.group(1)) / 1024.0 if match else float("nan")
-        stderr = proc.stderr[:proc.stderr.rfind("\tCommand being timed")] if match else proc.stderr
-        return ProcessStats(wall, rss, proc.returncode, stderr, "/usr/bin/time -v")
-    try:
-        import psutil
-    except ImportError:
-        psutil = None
-    if psutil is not None:
-        start = time.perf_counter()
-        proc = subprocess.Popen(list(cmd), env=full_env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
-        peak = [0.0]
-
-        def poll() -> None:
-            try:
-                parent = psutil.Process(proc.pid)
-                while proc.poll() is None:
-                    total = parent.memory_info().rss + sum(c.memory_info().rss for c in parent.children(True))
-                    peak[0] = max(peak[0], total / 2 ** 20)
-                    time.sleep(0.05)
-            except psutil.Error:
-                pass
-
-        watcher = threading.Thread(target=poll, daemon=True)
-        watcher.start()
-        _, stderr = proc.communicate()
-        wall = time.perf_counter() - start
-        watcher.join()
-        return ProcessStats(wall, peak[0], proc.returncode, stderr, "psutil polling")
-    import resource
-
-    start = time.perf_counter()
-    proc = subprocess.run(list(cmd), env=full_env, cwd=cwd, capture_output=True, text=True)
-    wall = time.perf_counter() - start
-    rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
-    return ProcessStats(wall, rss, proc.returncode, proc.stderr, "getrusage(RUSAGE_CHILDREN)")
 
 
 def _child_pids(pid: int) -> List[int]:

@@ -240,8 +240,7 @@ def run_system(system: str, inp: str, out: str, workdir: str, threads: int) -> P
             break
     _remove_side_files(system, out, workdir)
     last = runs[-1]
-    return ProcessStats(sum(r.wall_s for r in runs), max(r.peak_rss_mb for r in runs), last.returncode, last.stderr,
-                        last.rss_source)
+    return ProcessStats(sum(r.wall_s for r in runs), max(r.peak_rss_mb for r in runs), last.returncode, last.stderr)
 
 
 def system_tree_memory(system: str, inp: str, out: str, workdir: str, threads: int) -> float:
