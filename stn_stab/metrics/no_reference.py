@@ -7,23 +7,34 @@ chunks of one video in order, on one process, and call ``reset()`` before the ne
 states still reduce, but a pair split across ranks is not seen.)
 """
 
-from typing import Any, Dict, Optional
+import math
+from typing import Any, Dict, Optional, Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
-from stn_stab.metrics.functional._features import RANSAC_REPROJ_THRESHOLD, check_video, resolve_detector
+from stn_stab.metrics._streaming import counts_as_update
+from stn_stab.metrics.functional._features import (
+    RANSAC_REPROJ_THRESHOLD,
+    check_video,
+    check_working_size,
+    resolve_detector,
+    to_gray_uint8,
+)
 from stn_stab.metrics.functional.no_reference import (
+    DescribedFrame,
+    WorkingFeatures,
     camera_path_from_homographies,
     cropping_ratio_from_homographies,
     distortion_from_homographies,
-    estimate_consecutive_homographies,
     estimate_homographies,
     interframe_psnr,
     stability_score_from_path,
 )
+from stn_stab.metrics.functional.reference import mse_of_uint8_pair
 
 
 class _PerFrameHomographyMetric(Metric):
@@ -33,11 +44,14 @@ class _PerFrameHomographyMetric(Metric):
     full_state_update = False
 
     def __init__(
-        self, detector: str = "auto", ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD, **kwargs: Any
+        self, detector: str = "auto", ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD,
+        working_size: Optional[int] = None, **kwargs: Any
     ) -> None:
         super().__init__(**kwargs)
+        check_working_size(working_size)
         self.detector = resolve_detector(detector)
         self.ransac_reproj_threshold = float(ransac_reproj_threshold)
+        self.working_size = working_size
         self.add_state("sum_value", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
         self.add_state("min_value", default=torch.tensor(float("inf"), dtype=torch.float64),
                        dist_reduce_fx="min")
@@ -50,7 +64,13 @@ class _PerFrameHomographyMetric(Metric):
     def update(self, stabilized: Tensor, unstable: Tensor) -> None:
         """Fit ``out_homo_in`` for the frame pairs of a chunk of the output and input videos."""
         out_homo_in, valid = estimate_homographies(unstable, stabilized, self.detector,
-                                                   self.ransac_reproj_threshold)
+                                                   self.ransac_reproj_threshold, self.working_size)
+        self.update_from_homographies(out_homo_in, valid)
+
+    @counts_as_update
+    def update_from_homographies(self, out_homo_in: Tensor, valid: Tensor) -> None:
+        """Add frames whose ``(t, 3, 3)`` ``out_homo_in`` was fitted already (``valid``: ``(t,)`` bool of the
+        successful fits), e.g. once for both :class:`CroppingRatio` and :class:`DistortionValue`."""
         values = self._per_frame(out_homo_in)[valid].to(self.device)
         if values.numel() > 0:
             self.sum_value = self.sum_value + values.sum()
@@ -75,6 +95,9 @@ class CroppingRatio(_PerFrameHomographyMetric):
     Args:
         detector: ``"sift"``, ``"orb"`` or ``"auto"`` (SIFT when OpenCV has it).
         ransac_reproj_threshold: RANSAC inlier threshold in pixels (5 by default).
+        working_size: fit at a working resolution, the long side at most this many pixels (``None``: full
+            resolution); the homographies are mapped back to full-frame pixels
+            (:class:`~stn_stab.metrics.functional.no_reference.WorkingFeatures`).
         kwargs: forwarded to ``torchmetrics.Metric``.
     """
 
@@ -99,6 +122,9 @@ class DistortionValue(_PerFrameHomographyMetric):
     Args:
         detector: ``"sift"``, ``"orb"`` or ``"auto"`` (SIFT when OpenCV has it).
         ransac_reproj_threshold: RANSAC inlier threshold in pixels (5 by default).
+        working_size: fit at a working resolution, the long side at most this many pixels (``None``: full
+            resolution); the homographies are mapped back to full-frame pixels
+            (:class:`~stn_stab.metrics.functional.no_reference.WorkingFeatures`).
         kwargs: forwarded to ``torchmetrics.Metric``.
     """
 
@@ -127,6 +153,8 @@ class StabilityScore(Metric):
         eps: energy regulariser in px^2 / deg^2.
         detector: ``"sift"``, ``"orb"`` or ``"auto"`` (SIFT when OpenCV has it).
         ransac_reproj_threshold: RANSAC inlier threshold in pixels (5 by default).
+        working_size: fit at a working resolution, the long side at most this many pixels (``None``: full
+            resolution); the homographies, hence the path, are in full-frame pixels.
         kwargs: forwarded to ``torchmetrics.Metric``.
     """
 
@@ -142,6 +170,7 @@ class StabilityScore(Metric):
         eps: float = 1e-6,
         detector: str = "auto",
         ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD,
+        working_size: Optional[int] = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
@@ -149,22 +178,36 @@ class StabilityScore(Metric):
         self.eps = float(eps)
         self.detector = resolve_detector(detector)
         self.ransac_reproj_threshold = float(ransac_reproj_threshold)
+        self.working_size = working_size
+        self._features = WorkingFeatures(self.detector, self.ransac_reproj_threshold, working_size)
         self.add_state("next_homo_cur", default=[], dist_reduce_fx="cat")
         self.add_state("num_failed", default=torch.tensor(0), dist_reduce_fx="sum")
-        self._last_frame: Optional[Tensor] = None
+        # the features of the previous chunk's last frame (not the frame): paired with the next chunk's first
+        self._last: Optional[DescribedFrame] = None
 
     def update(self, stabilized: Tensor) -> None:
         """Fit the homographies between consecutive frames of the chunk (and the previous last frame)."""
         check_video(stabilized, "stabilized")
-        frames = stabilized.detach()
-        if self._last_frame is not None:
-            frames = torch.cat([self._last_frame.to(frames.device, frames.dtype), frames])
-        self._last_frame = frames[-1:].clone()
-        if frames.shape[0] < 2:
+        for frame in stabilized.detach():
+            self.update_from_features(self._features.describe(to_gray_uint8(frame)))
+
+    @counts_as_update
+    def update_from_features(self, described: DescribedFrame) -> None:
+        """Add the next frame, already described by a
+        :class:`~stn_stab.metrics.functional.no_reference.WorkingFeatures` with this metric's settings (the
+        streaming scorer describes each output frame once for several metrics)."""
+        previous, self._last = self._last, described
+        if previous is None:
             return
-        next_homo_cur, valid = estimate_consecutive_homographies(frames, self.detector,
-                                                                 self.ransac_reproj_threshold)
-        self.next_homo_cur.append(next_homo_cur.to(self.device))
+        next_homo_cur = self._features.fit(previous, described)
+        valid = next_homo_cur is not None
+        step = torch.from_numpy(next_homo_cur if valid else np.eye(3)).reshape(1, 3, 3)
+        self.update_from_homographies(step, torch.tensor([valid]))
+
+    @counts_as_update
+    def update_from_homographies(self, next_homo_cur: Tensor, valid: Tensor) -> None:
+        """Add the next ``(t, 3, 3)`` consecutive-frame homographies (identity where ``valid`` is False)."""
+        self.next_homo_cur.append(next_homo_cur.to(self.device, torch.float64))
         self.num_failed = self.num_failed + int((~valid).sum())
 
     def compute(self) -> Dict[str, Tensor]:
@@ -183,7 +226,7 @@ class StabilityScore(Metric):
     def reset(self) -> None:
         """Reset the states and forget the last frame."""
         super().reset()
-        self._last_frame = None
+        self._last = None
 
 
 class InterframeTransformationFidelity(Metric):
@@ -204,6 +247,7 @@ class InterframeTransformationFidelity(Metric):
         self.add_state("sum_psnr", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
         self.add_state("num_pairs", default=torch.tensor(0), dist_reduce_fx="sum")
         self._last_frame: Optional[Tensor] = None
+        self._last_decoded: Optional[np.ndarray] = None
 
     def update(self, stabilized: Tensor) -> None:
         """Add the PSNR of the consecutive pairs of the chunk (and of the previous chunk's last frame)."""
@@ -216,6 +260,19 @@ class InterframeTransformationFidelity(Metric):
         self.sum_psnr = self.sum_psnr + psnr.sum().to(self.sum_psnr.dtype)
         self.num_pairs = self.num_pairs + psnr.numel()
 
+    @counts_as_update
+    def update_decoded(self, stabilized: Sequence[np.ndarray]) -> None:
+        """Add consecutive frames given as decoded ``(H, W, C)`` uint8 arrays: the PSNR of ``frame / 255``,
+        ``10 log10(1 / MSE)`` with the exact MSE of :func:`~stn_stab.metrics.functional.reference.mse_of_uint8_pair`
+        (``+inf`` for identical frames). Do not mix with :meth:`update` within one video."""
+        for frame in stabilized:
+            if self._last_decoded is not None:
+                mse = mse_of_uint8_pair(frame, self._last_decoded)
+                psnr = math.inf if mse == 0.0 else -10.0 * math.log10(mse)
+                self.sum_psnr = self.sum_psnr + psnr
+                self.num_pairs = self.num_pairs + 1
+            self._last_decoded = frame
+
     def compute(self) -> Tensor:
         """Mean PSNR of all consecutive pairs seen."""
         if int(self.num_pairs) == 0:
@@ -226,3 +283,4 @@ class InterframeTransformationFidelity(Metric):
         """Reset the states and forget the last frame."""
         super().reset()
         self._last_frame = None
+        self._last_decoded = None

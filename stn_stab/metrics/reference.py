@@ -7,17 +7,26 @@ functional twin in :mod:`stn_stab.metrics.functional.reference` on the full vide
 OpenCV-based metrics are kept in float64; results are returned in the metric's dtype.
 """
 
-from typing import Any, Dict, Optional
+from typing import Any, Dict, Optional, Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from stn_stab.metrics.functional._features import JPEG_QUALITY, check_jpeg_quality, check_video
+from stn_stab.metrics._streaming import counts_as_update
+from stn_stab.metrics.functional._features import (
+    JPEG_QUALITY,
+    check_jpeg_quality,
+    check_video,
+    check_working_size,
+)
 from stn_stab.metrics.functional.reference import (
     _feature_displacement_compute,
     _feature_displacement_update,
     _resolution_preservation_update,
+    mse_of_uint8_pair,
+    ssim_of_uint8_pair,
     video_mse_per_frame,
     video_ssim_per_frame,
 )
@@ -51,6 +60,14 @@ class VideoMSE(Metric):
         per_frame = video_mse_per_frame(stabilized, ground_truth)
         self.sum_mse = self.sum_mse + per_frame.sum().to(self.sum_mse.dtype)
         self.num_frames = self.num_frames + per_frame.numel()
+
+    @counts_as_update
+    def update_decoded(self, stabilized: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray]) -> None:
+        """Add frames given as decoded ``(H, W, C)`` uint8 arrays: the MSE of ``frame / 255`` (exact sums of
+        squared byte differences, ``cv2.norm``), without float copies of the frames."""
+        for st_frame, gt_frame in zip(stabilized, ground_truth, strict=True):
+            self.sum_mse = self.sum_mse + mse_of_uint8_pair(st_frame, gt_frame)
+            self.num_frames = self.num_frames + 1
 
     def compute(self) -> Tensor:
         """Mean per-frame MSE of all frames seen."""
@@ -87,6 +104,14 @@ class VideoSSIM(Metric):
         self.sum_ssim = self.sum_ssim + per_frame.sum().to(self.sum_ssim.dtype)
         self.num_frames = self.num_frames + per_frame.numel()
 
+    @counts_as_update
+    def update_decoded(self, stabilized: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray]) -> None:
+        """Add frames given as decoded ``(H, W, C)`` uint8 arrays
+        (:func:`~stn_stab.metrics.functional.reference.ssim_of_uint8_pair`: the same SSIM, OpenCV's filters)."""
+        for st_frame, gt_frame in zip(stabilized, ground_truth, strict=True):
+            self.sum_ssim = self.sum_ssim + ssim_of_uint8_pair(st_frame, gt_frame, self.sigma, self.k1, self.k2)
+            self.num_frames = self.num_frames + 1
+
     def compute(self) -> Tensor:
         """Mean per-frame SSIM of all frames seen."""
         return self.sum_ssim / self.num_frames
@@ -108,6 +133,8 @@ class FeatureDisplacement(Metric):
         max_fb_error: forward-backward consistency threshold in pixels.
         border_margin: smallest distance in pixels of a kept feature to the frame border, ``None`` for
             ``win_size // 2``.
+        working_size: track at a working resolution, the long side at most this many pixels (``None``: full
+            resolution); distances are scaled back to full-frame pixels.
         kwargs: forwarded to ``torchmetrics.Metric``.
     """
 
@@ -124,9 +151,12 @@ class FeatureDisplacement(Metric):
         max_level: int = 3,
         max_fb_error: float = 1.0,
         border_margin: Optional[float] = None,
+        working_size: Optional[int] = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
+        check_working_size(working_size)
+        self.working_size = working_size
         self.max_corners = int(max_corners)
         self.quality_level = float(quality_level)
         self.min_distance = float(min_distance)
@@ -144,7 +174,13 @@ class FeatureDisplacement(Metric):
         stats = _feature_displacement_update(
             stabilized, ground_truth, max_corners=self.max_corners, quality_level=self.quality_level,
             min_distance=self.min_distance, win_size=self.win_size, max_level=self.max_level,
-            max_fb_error=self.max_fb_error, border_margin=self.border_margin)
+            max_fb_error=self.max_fb_error, border_margin=self.border_margin, working_size=self.working_size)
+        self.update_from_statistics(stats)
+
+    @counts_as_update
+    def update_from_statistics(self, stats: Dict[str, Tensor]) -> None:
+        """Add the statistics of frames tracked already
+        (:func:`~stn_stab.metrics.functional.reference.feature_displacement_statistics`)."""
         for name, value in stats.items():
             setattr(self, name, getattr(self, name) + value.to(self.device))
 
@@ -182,6 +218,14 @@ class ResolutionPreservation(Metric):
         total, count = _resolution_preservation_update(stabilized, ground_truth, self.jpeg_quality)
         self.sum_ratio = self.sum_ratio + total.to(self.device)
         self.num_frames = self.num_frames + count.to(self.device)
+
+    @counts_as_update
+    def update_from_sizes(self, stabilized_bytes_per_pixel: Tensor, ground_truth_bytes_per_pixel: Tensor) -> None:
+        """Add frames from their JPEG sizes (at this metric's quality) over their pixel counts, ``(t,)`` each:
+        the ground truth's are the same for every method of a clip, so they can be computed once."""
+        ratios = stabilized_bytes_per_pixel.double() / ground_truth_bytes_per_pixel.double()
+        self.sum_ratio = self.sum_ratio + ratios.sum().to(self.device)
+        self.num_frames = self.num_frames + ratios.numel()
 
     def compute(self) -> Tensor:
         """Mean per-frame ratio of all frames seen."""

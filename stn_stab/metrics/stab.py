@@ -1,12 +1,14 @@
 """The thesis' *Stab* criterion (Eq. 7.1) as a streaming ``torchmetrics.Metric``."""
 
-from typing import Any, Optional
+from typing import Any, Dict, Optional
 
 import torch
 from torch import Tensor
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
+from stn_stab.metrics._streaming import counts_as_update
+from stn_stab.metrics.functional._features import check_working_size
 from stn_stab.metrics.functional.reference import _feature_displacement_compute, _feature_displacement_update
 from stn_stab.metrics.functional.stab import stab
 
@@ -27,6 +29,8 @@ class Stab(Metric):
         alpha: proportionality constant of the frequency term (0.01: see the functional).
         num_low: number of low frequencies of ``En_low``.
         eps: energy regulariser of ``En_low``.
+        working_size: track the features at a working resolution (long side in pixels, ``None``: full
+            resolution), the distances scaled back to full-frame pixels.
         kwargs: forwarded to ``torchmetrics.Metric``.
     """
 
@@ -34,10 +38,13 @@ class Stab(Metric):
     higher_is_better = False
     full_state_update = False
 
-    def __init__(self, alpha: float = 0.01, num_low: int = 5, eps: float = 1e-6, **kwargs: Any) -> None:
+    def __init__(self, alpha: float = 0.01, num_low: int = 5, eps: float = 1e-6,
+                 working_size: Optional[int] = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         if alpha < 0.0:
             raise ValueError(f"alpha must be >= 0, got {alpha}.")
+        check_working_size(working_size)
+        self.working_size = working_size
         self.alpha = float(alpha)
         self.num_low = int(num_low)
         self.eps = float(eps)
@@ -49,7 +56,14 @@ class Stab(Metric):
 
     def update(self, stabilized: Tensor, ground_truth: Tensor, path: Optional[Tensor] = None) -> None:
         """Track the features of a chunk of frame pairs and append path rows."""
-        stats = _feature_displacement_update(stabilized, ground_truth)
+        self.update_from_statistics(_feature_displacement_update(stabilized, ground_truth,
+                                                                 working_size=self.working_size), path)
+
+    @counts_as_update
+    def update_from_statistics(self, stats: Dict[str, Tensor], path: Optional[Tensor] = None) -> None:
+        """Add feature-displacement statistics of frames tracked already
+        (:func:`~stn_stab.metrics.functional.reference.feature_displacement_statistics`, shared with
+        :class:`~stn_stab.metrics.FeatureDisplacement`) and the next path rows."""
         for name, value in stats.items():
             setattr(self, name, getattr(self, name) + value.to(self.device))
         if path is not None:

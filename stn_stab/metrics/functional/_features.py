@@ -238,3 +238,81 @@ class HomographyEstimator:
         if dst_homo_src is None or not np.isfinite(dst_homo_src).all() or abs(dst_homo_src[2, 2]) < 1e-12:
             return None
         return dst_homo_src / dst_homo_src[2, 2]
+
+
+def check_working_size(working_size: Optional[int]) -> None:
+    """Raise a typed error unless ``working_size`` is ``None`` or an int long side of at least 16 pixels."""
+    if working_size is None:
+        return
+    if isinstance(working_size, bool) or not isinstance(working_size, int):
+        raise TypeError(f"working_size must be an int or None, got {type(working_size).__name__}.")
+    if working_size < 16:
+        raise ValueError(f"working_size must be >= 16 pixels (or None for full resolution), got {working_size}.")
+
+
+def working_shape(height: int, width: int, working_size: Optional[int]) -> Tuple[int, int]:
+    """``(h, w)`` of a ``height x width`` frame shrunk so that its long side is at most ``working_size``.
+
+    The aspect ratio is kept (each side rounded to the nearest pixel, at least 1); frames already small enough,
+    and every frame when ``working_size`` is ``None``, keep their size (never upscaled).
+    """
+    check_working_size(working_size)
+    if working_size is None or max(height, width) <= working_size:
+        return height, width
+    scale = working_size / max(height, width)
+    return max(1, int(round(height * scale))), max(1, int(round(width * scale)))
+
+
+def resize_gray(gray: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Resize an ``(H, W)`` uint8 frame to ``(height, width)``: ``INTER_AREA`` to shrink, bilinear otherwise.
+
+    Area averaging is the anti-aliased way down (block means); enlarging (an output cropped smaller than the
+    input, brought to the input's size as the reference code does) is bilinear, as in that code. The frame
+    is returned as it is when it already has the size.
+    """
+    if gray.shape[:2] == (height, width):
+        return gray
+    shrinking = height <= gray.shape[0] and width <= gray.shape[1]
+    return cv2.resize(gray, (width, height), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
+
+
+def resize_matrix(from_height: int, from_width: int, to_height: int, to_width: int) -> np.ndarray:
+    """``to_homo_from``: 3x3 float64 map of pixel coordinates of a frame to those of the frame resized.
+
+    OpenCV's resize puts pixel centres at ``x_to = (x_from + 0.5) * to_width / from_width - 0.5`` (the same
+    along y), which this affine matrix encodes. A homography fitted between two resized frames,
+    ``b_homo_a_small``, is ``b_homo_a = inv(to_homo_from_b) @ b_homo_a_small @ to_homo_from_a`` in the
+    pixels of the full frames.
+    """
+    scale_x = to_width / from_width
+    scale_y = to_height / from_height
+    return np.array([[scale_x, 0.0, 0.5 * scale_x - 0.5], [0.0, scale_y, 0.5 * scale_y - 0.5], [0.0, 0.0, 1.0]])
+
+
+def to_full_resolution(b_homo_a_small: np.ndarray, small_homo_full_a: np.ndarray,
+                       small_homo_full_b: np.ndarray) -> np.ndarray:
+    """A homography fitted between resized frames, in the full frames' pixels (``[2, 2] == 1``).
+
+    Args:
+        b_homo_a_small: 3x3 map from resized frame ``a`` to resized frame ``b``.
+        small_homo_full_a: :func:`resize_matrix` of frame ``a`` (full -> resized).
+        small_homo_full_b: :func:`resize_matrix` of frame ``b``.
+    """
+    b_homo_a = np.linalg.inv(small_homo_full_b) @ b_homo_a_small @ small_homo_full_a
+    return b_homo_a / b_homo_a[2, 2]
+
+
+def gray_from_rgb_uint8(rgb: np.ndarray) -> np.ndarray:
+    """``(H, W)`` uint8 BT.601 grey of an ``(H, W, 3)`` uint8 RGB frame: what :func:`to_gray_uint8` gives for
+    the same frame as floats ``rgb / 255`` (the float -> uint8 quantisation returns the same bytes)."""
+    return cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+
+
+def jpeg_num_bytes_rgb_uint8(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> int:
+    """:func:`jpeg_num_bytes` of an ``(H, W, 3)`` uint8 RGB frame (the same bytes as for ``rgb / 255``)."""
+    check_jpeg_quality(quality)
+    ok, buffer = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
+                              [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError("cv2.imencode failed to encode the frame as JPEG.")
+    return int(buffer.size)

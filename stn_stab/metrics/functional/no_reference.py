@@ -14,7 +14,7 @@ Homographies are named after the frames they relate: ``out_homo_in`` maps pixel 
 output frame ``t`` to output frame ``t + 1``.
 """
 
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import cv2
 import numpy as np
@@ -27,7 +27,12 @@ from stn_stab.metrics.functional._features import (
     HomographyEstimator,
     check_same_length,
     check_video,
+    check_working_size,
+    resize_gray,
+    resize_matrix,
+    to_full_resolution,
     to_gray_uint8,
+    working_shape,
 )
 from stn_stab.metrics.functional.stab import low_frequency_energy_ratio
 
@@ -105,15 +110,34 @@ def camera_path_from_homographies(next_homo_cur: Tensor) -> Tensor:
     _check_homographies(next_homo_cur, "next_homo_cur")
     if next_homo_cur.dim() != 3:
         raise ValueError(f"next_homo_cur must have shape (T - 1, 3, 3), got {list(next_homo_cur.shape)}.")
-    t_homo_0 = torch.eye(3, dtype=next_homo_cur.dtype, device=next_homo_cur.device)
-    accumulated: List[Tensor] = [t_homo_0]
+    rows, _ = accumulate_camera_path(next_homo_cur, torch.eye(3, dtype=next_homo_cur.dtype,
+                                                             device=next_homo_cur.device))
+    return rows
+
+
+def accumulate_camera_path(next_homo_cur: Tensor, t_homo_0: Tensor, first: bool = True) -> Tuple[Tensor, Tensor]:
+    """Path rows of :func:`camera_path_from_homographies`, one chunk of steps at a time (a streamed video).
+
+    Args:
+        next_homo_cur: ``(N, 3, 3)`` the next steps of the video.
+        t_homo_0: ``(3, 3)`` the accumulated homography of the frame before the first step (the identity at
+            the start of the video).
+        first: also give the row of ``t_homo_0`` itself (the video's frame 0).
+
+    Returns:
+        ``(rows, t_homo_0)``: ``(N + first, 3)`` path rows and the accumulated homography of the last frame,
+        to pass with the next chunk; the rows of all chunks concatenated equal the whole video's path.
+    """
+    accumulated: List[Tensor] = [t_homo_0] if first else []
     for step in range(next_homo_cur.shape[0]):
         t_homo_0 = next_homo_cur[step] @ t_homo_0
         t_homo_0 = t_homo_0 / t_homo_0[2, 2]
         accumulated.append(t_homo_0)
+    if not accumulated:
+        return next_homo_cur.new_zeros((0, 3)), t_homo_0
     homographies = torch.stack(accumulated)
     angle = torch.rad2deg(torch.atan2(homographies[:, 1, 0], homographies[:, 0, 0]))
-    return torch.stack([homographies[:, 0, 2], homographies[:, 1, 2], angle], dim=-1)
+    return torch.stack([homographies[:, 0, 2], homographies[:, 1, 2], angle], dim=-1), t_homo_0
 
 
 def stability_score_from_path(path: Tensor, num_low: int = 5, eps: float = 1e-6) -> Dict[str, Tensor]:
@@ -159,22 +183,81 @@ def stability_score_from_path(path: Tensor, num_low: int = 5, eps: float = 1e-6)
     }
 
 
+class WorkingFeatures:
+    """Features of grey frames at a working resolution, and homographies between them in full-frame pixels.
+
+    A frame of ``(H, W)`` pixels is shrunk to ``(h, w)`` (:func:`working_shape` of its own size, or a size
+    given, e.g. the input's for an output compared with it), described there
+    (:class:`~stn_stab.metrics.functional._features.HomographyEstimator`), and a fit between two described
+    frames is mapped back to the pixels of the full frames (:func:`to_full_resolution`), so that every
+    quantity computed from it is in full-frame units. ``working_size=None`` describes the frames as they are.
+
+    Args:
+        detector: ``"sift"``, ``"orb"`` or ``"auto"``.
+        ransac_reproj_threshold: RANSAC inlier threshold in working pixels.
+        working_size: long side of the working resolution in pixels, ``None`` for full resolution.
+    """
+
+    def __init__(self, detector: str = "auto", ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD,
+                 working_size: Optional[int] = None) -> None:
+        check_working_size(working_size)
+        self.estimator = HomographyEstimator(detector, ransac_reproj_threshold)
+        self.working_size = working_size
+
+    def describe(self, gray: np.ndarray, size: Optional[Tuple[int, int]] = None,
+                 full_size: Optional[Tuple[int, int]] = None) -> "DescribedFrame":
+        """Describe an ``(H, W)`` uint8 frame, first resized to ``size`` ``(h, w)`` (default: its working
+        shape). ``full_size`` ``(H', W')`` is the frame whose pixels the fits are given in (default ``(H, W)``;
+        the input's size for an output brought to the input's size, as the reference code does)."""
+        full = full_size if full_size is not None else (gray.shape[0], gray.shape[1])
+        small = size if size is not None else working_shape(full[0], full[1], self.working_size)
+        points, descriptors = self.estimator.describe(resize_gray(gray, small[0], small[1]))
+        return DescribedFrame(points, descriptors, resize_matrix(full[0], full[1], small[0], small[1]))
+
+    def fit(self, src: "DescribedFrame", dst: "DescribedFrame") -> Optional[np.ndarray]:
+        """``dst_homo_src`` in full-frame pixels (3x3 float64, ``[2, 2] == 1``), or ``None``."""
+        small = self.estimator.fit((src.points, src.descriptors), (dst.points, dst.descriptors))
+        if small is None:
+            return None
+        if np.array_equal(src.small_homo_full, np.eye(3)) and np.array_equal(dst.small_homo_full, np.eye(3)):
+            return small
+        full = to_full_resolution(small, src.small_homo_full, dst.small_homo_full)
+        return full if np.isfinite(full).all() else None
+
+
+class DescribedFrame:
+    """Keypoints ``(N, 2)`` float32 and descriptors of a frame at its working resolution, and the
+    ``small_homo_full`` map (:func:`resize_matrix`) from its full-frame pixels to the working ones."""
+
+    __slots__ = ("points", "descriptors", "small_homo_full")
+
+    def __init__(self, points: np.ndarray, descriptors: Optional[np.ndarray], small_homo_full: np.ndarray) -> None:
+        self.points = points
+        self.descriptors = descriptors
+        self.small_homo_full = small_homo_full
+
+
 def estimate_homographies(
     unstable: Tensor,
     stabilized: Tensor,
     detector: str = "auto",
     ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD,
+    working_size: Optional[int] = None,
 ) -> Tuple[Tensor, Tensor]:
     """Fit ``out_homo_in`` for every frame pair of an unstable input and its stabilised output.
 
     When the output frames do not have the input's size they are first resized to it (bilinear), as the
-    reference code does, so a cropped output shows up as a zoom.
+    reference code does, so a cropped output shows up as a zoom. With ``working_size`` both are described
+    at the input's working shape (the output resized straight to it) and the fits are given in full input
+    pixels (:class:`WorkingFeatures`).
 
     Args:
         unstable: ``(T, C, H, W)`` float input video in ``[0, 1]``.
         stabilized: ``(T, C, H', W')`` float output video in ``[0, 1]``.
         detector: ``"sift"``, ``"orb"`` or ``"auto"``.
-        ransac_reproj_threshold: RANSAC inlier threshold in pixels (5, as in the DIFRINT / StabNet code).
+        ransac_reproj_threshold: RANSAC inlier threshold in (working) pixels (5, as in the DIFRINT / StabNet
+            code).
+        working_size: long side of the working resolution, ``None`` (default) for full resolution.
 
     Returns:
         ``(out_homo_in, valid)``: ``(T, 3, 3)`` float64 homographies (identity where the fit failed) and a
@@ -183,45 +266,58 @@ def estimate_homographies(
     check_video(unstable, "unstable")
     check_video(stabilized, "stabilized")
     check_same_length(unstable, stabilized, "unstable", "stabilized")
-    estimator = HomographyEstimator(detector, ransac_reproj_threshold)
+    features = WorkingFeatures(detector, ransac_reproj_threshold, working_size)
     height, width = unstable.shape[-2], unstable.shape[-1]
+    small = working_shape(height, width, working_size)
     homographies = np.tile(np.eye(3), (unstable.shape[0], 1, 1))
     valid = np.zeros(unstable.shape[0], dtype=bool)
     for index in range(unstable.shape[0]):
-        out_gray = to_gray_uint8(stabilized[index])
-        if out_gray.shape != (height, width):
-            out_gray = cv2.resize(out_gray, (width, height), interpolation=cv2.INTER_LINEAR)
-        out_homo_in = estimator.fit(estimator.describe(to_gray_uint8(unstable[index])),
-                                    estimator.describe(out_gray))
+        out_homo_in = features.fit(features.describe(to_gray_uint8(unstable[index])),
+                                   describe_output_as_input(features, to_gray_uint8(stabilized[index]),
+                                                            (height, width), small))
         if out_homo_in is not None:
             homographies[index] = out_homo_in
             valid[index] = True
     return torch.from_numpy(homographies), torch.from_numpy(valid)
 
 
+def describe_output_as_input(features: WorkingFeatures, out_gray: np.ndarray, input_size: Tuple[int, int],
+                             input_small: Tuple[int, int]) -> DescribedFrame:
+    """An output frame described for its fit against the input: brought to the input's size first
+    (bilinear, as the reference code does) at full resolution, straight to the input's working shape
+    otherwise; the fit is then in the input's full pixels."""
+    if input_small == input_size and out_gray.shape != input_size:
+        out_gray = cv2.resize(out_gray, (input_size[1], input_size[0]), interpolation=cv2.INTER_LINEAR)
+    return features.describe(out_gray, input_small, input_size)
+
+
 def estimate_consecutive_homographies(
-    video: Tensor, detector: str = "auto", ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD
+    video: Tensor, detector: str = "auto", ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD,
+    working_size: Optional[int] = None,
 ) -> Tuple[Tensor, Tensor]:
     """Fit ``next_homo_cur`` between every pair of consecutive frames of a video.
 
     Args:
         video: ``(T, C, H, W)`` float video in ``[0, 1]``.
         detector: ``"sift"``, ``"orb"`` or ``"auto"``.
-        ransac_reproj_threshold: RANSAC inlier threshold in pixels (5, as in the DIFRINT / StabNet code).
+        ransac_reproj_threshold: RANSAC inlier threshold in (working) pixels (5, as in the DIFRINT / StabNet
+            code).
+        working_size: long side of the working resolution, ``None`` (default) for full resolution; the fits
+            are given in full-frame pixels either way (:class:`WorkingFeatures`).
 
     Returns:
         ``(next_homo_cur, valid)``: ``(T - 1, 3, 3)`` float64 homographies (identity where the fit failed,
         i.e. such a step counts as no motion) and a ``(T - 1,)`` bool mask, on the CPU.
     """
     check_video(video, "video")
-    estimator = HomographyEstimator(detector, ransac_reproj_threshold)
+    features = WorkingFeatures(detector, ransac_reproj_threshold, working_size)
     num_pairs = video.shape[0] - 1
     homographies = np.tile(np.eye(3), (max(num_pairs, 0), 1, 1))
     valid = np.zeros(max(num_pairs, 0), dtype=bool)
-    current = estimator.describe(to_gray_uint8(video[0]))
+    current = features.describe(to_gray_uint8(video[0]))
     for index in range(num_pairs):
-        following = estimator.describe(to_gray_uint8(video[index + 1]))
-        next_homo_cur = estimator.fit(current, following)
+        following = features.describe(to_gray_uint8(video[index + 1]))
+        next_homo_cur = features.fit(current, following)
         if next_homo_cur is not None:
             homographies[index] = next_homo_cur
             valid[index] = True

@@ -9,8 +9,9 @@ function giving additive per-video statistics and a ``_compute`` function turnin
 that the classes in :mod:`stn_stab.metrics.reference` can stream a video chunk by chunk.
 """
 
-from typing import Dict, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
+import cv2
 import numpy as np
 import torch
 from torch import Tensor
@@ -22,9 +23,12 @@ from stn_stab.metrics.functional._features import (
     check_jpeg_quality,
     check_same_length,
     check_video,
+    check_working_size,
     jpeg_num_bytes,
+    resize_gray,
     to_gray_uint8,
     track_features,
+    working_shape,
 )
 
 
@@ -155,6 +159,99 @@ def video_ssim(
     return video_ssim_per_frame(stabilized, ground_truth, sigma=sigma, k1=k1, k2=k2).mean()
 
 
+def mse_of_uint8_pair(stabilized: np.ndarray, ground_truth: np.ndarray) -> float:
+    """MSE of ``frame / 255`` of two ``(H, W, C)`` uint8 frames (:func:`video_mse_per_frame` of one pair),
+    from the exact sum of squared byte differences (``cv2.norm``, ``NORM_L2SQR``)."""
+    if stabilized.shape != ground_truth.shape or stabilized.dtype != np.uint8 or ground_truth.dtype != np.uint8:
+        raise ValueError(f"expected two uint8 frames of one shape, got {stabilized.shape} {stabilized.dtype} and "
+                         f"{ground_truth.shape} {ground_truth.dtype}.")
+    squared = cv2.norm(np.ascontiguousarray(stabilized), np.ascontiguousarray(ground_truth), cv2.NORM_L2SQR)
+    return float(squared) / (stabilized.size * 255.0 * 255.0)
+
+
+def _ssim_window(sigma: float) -> np.ndarray:
+    """The 1-D Gaussian of torchmetrics' SSIM window (``2 * int(3.5 * sigma + 0.5) + 1`` taps, sum 1)."""
+    size = 2 * int(3.5 * sigma + 0.5) + 1
+    dist = np.arange((1 - size) / 2, (1 + size) / 2, 1.0, dtype=np.float32)
+    gauss = np.exp(-((dist / np.float32(sigma)) ** 2) / 2).astype(np.float32)
+    return gauss / gauss.sum()
+
+
+def ssim_of_uint8_pair(
+    stabilized: np.ndarray, ground_truth: np.ndarray, sigma: float = 1.5, k1: float = 0.01, k2: float = 0.03
+) -> float:
+    """SSIM of one frame pair given as ``(H, W, C)`` (or ``(H, W)``) uint8 arrays: :func:`video_ssim_per_frame` of
+    ``frame / 255``, computed with OpenCV.
+
+    The same formula, window and borders as torchmetrics' (Gaussian ``sigma``, data range 1, statistics
+    clamped at 0, the frame mirrored at the border without repeating the edge, the mean over every pixel
+    and channel), but the 2-D Gaussian is applied as two 1-D passes (``cv2.sepFilter2D``, the window is
+    separable) instead of one 121-tap convolution, several times faster on a CPU. Values agree with
+    :func:`video_ssim_per_frame` to float32 round-off (tests: within 1e-5). Not differentiable.
+    """
+    if stabilized.shape != ground_truth.shape or stabilized.dtype != np.uint8 or ground_truth.dtype != np.uint8:
+        raise ValueError(f"expected two uint8 frames of one shape, got {stabilized.shape} {stabilized.dtype} and "
+                         f"{ground_truth.shape} {ground_truth.dtype}.")
+    window = _ssim_window(sigma)
+    c1, c2 = k1 ** 2, k2 ** 2
+
+    def blur(image: np.ndarray) -> np.ndarray:
+        return cv2.sepFilter2D(image, cv2.CV_32F, window, window, borderType=cv2.BORDER_REFLECT_101)
+
+    total = 0.0
+    # one plane at a time: OpenCV filters a single-channel plane faster than interleaved channels
+    planes = stabilized.shape[2] if stabilized.ndim == 3 else 1
+    for channel in range(planes):
+        x_u8 = stabilized[..., channel] if stabilized.ndim == 3 else stabilized
+        y_u8 = ground_truth[..., channel] if ground_truth.ndim == 3 else ground_truth
+        x = np.ascontiguousarray(x_u8, dtype=np.float32) * np.float32(1.0 / 255.0)
+        y = np.ascontiguousarray(y_u8, dtype=np.float32) * np.float32(1.0 / 255.0)
+        mu_x, mu_y = blur(x), blur(y)
+        mu_xx, mu_yy, mu_xy = mu_x * mu_x, mu_y * mu_y, mu_x * mu_y
+        sigma_xx = np.maximum(blur(x * x) - mu_xx, 0.0)
+        sigma_yy = np.maximum(blur(y * y) - mu_yy, 0.0)
+        sigma_xy = blur(x * y) - mu_xy
+        ssim_map = ((2 * mu_xy + c1) * (2 * sigma_xy + c2)) / ((mu_xx + mu_yy + c1) * (sigma_xx + sigma_yy + c2))
+        total += float(ssim_map.mean(dtype=np.float64))
+    return total / planes
+
+
+def displacement_of_gray_pair(
+    st_gray: np.ndarray,
+    gt_gray: np.ndarray,
+    working_size: Optional[int] = None,
+    max_corners: int = 200,
+    quality_level: float = 0.01,
+    min_distance: float = 8.0,
+    win_size: int = 21,
+    max_level: int = 3,
+    max_fb_error: float = 1.0,
+    border_margin: Optional[float] = None,
+) -> Optional[Tuple[float, float]]:
+    """Mean ``|x_st - x_gt|`` and ``|y_st - y_gt|`` in full-frame pixels of the features of one frame pair.
+
+    Both ``(H, W)`` uint8 frames are first shrunk to :func:`working_shape` ``(h, w)`` (``INTER_AREA``; not at
+    all with ``working_size=None``); features are detected and tracked there (the tracking settings are in
+    working pixels) and the distances scaled back by ``W / w`` and ``H / h``, the factors that map working
+    pixel offsets to full-frame ones.
+
+    Returns:
+        ``(dx_px, dy_px)``, or ``None`` when no track was kept.
+    """
+    height, width = gt_gray.shape[:2]
+    small_h, small_w = working_shape(height, width, working_size)
+    gt_points, st_points = track_features(
+        resize_gray(gt_gray, small_h, small_w), resize_gray(st_gray, small_h, small_w), max_corners=max_corners,
+        quality_level=quality_level, min_distance=min_distance, win_size=win_size, max_level=max_level,
+        max_fb_error=max_fb_error, border_margin=border_margin)
+    if len(gt_points) == 0:
+        return None
+    mean_abs = np.abs(st_points - gt_points).mean(axis=0)
+    if (small_h, small_w) != (height, width):
+        mean_abs = mean_abs * np.array([width / small_w, height / small_h])
+    return float(mean_abs[0]), float(mean_abs[1])
+
+
 def _feature_displacement_update(
     stabilized: Tensor,
     ground_truth: Tensor,
@@ -165,21 +262,31 @@ def _feature_displacement_update(
     max_level: int = 3,
     max_fb_error: float = 1.0,
     border_margin: Optional[float] = None,
+    working_size: Optional[int] = None,
 ) -> Dict[str, Tensor]:
     """Additive statistics of the feature displacement over the frames of a chunk (float64, CPU)."""
     _check_pair(stabilized, ground_truth)
-    height, width = stabilized.shape[-2], stabilized.shape[-1]
+    check_working_size(working_size)
+    pairs = [(to_gray_uint8(st_frame), to_gray_uint8(gt_frame))
+             for st_frame, gt_frame in zip(stabilized, ground_truth, strict=True)]
+    return feature_displacement_statistics(
+        [displacement_of_gray_pair(st, gt, working_size, max_corners=max_corners, quality_level=quality_level,
+                                   min_distance=min_distance, win_size=win_size, max_level=max_level,
+                                   max_fb_error=max_fb_error, border_margin=border_margin) for st, gt in pairs],
+        stabilized.shape[-2], stabilized.shape[-1])
+
+
+def feature_displacement_statistics(
+    per_frame: List[Optional[Tuple[float, float]]], height: int, width: int
+) -> Dict[str, Tensor]:
+    """Additive statistics (the states of :class:`~stn_stab.metrics.FeatureDisplacement`) of the per-frame
+    results of :func:`displacement_of_gray_pair` for ``height x width`` frames (``None``: a skipped frame)."""
     sums = np.zeros(4, dtype=np.float64)  # sum over valid frames of dx_px, dy_px, dx_px / W, dy_px / H
     num_valid = 0
-    for st_frame, gt_frame in zip(stabilized, ground_truth, strict=True):
-        gt_points, st_points = track_features(
-            to_gray_uint8(gt_frame), to_gray_uint8(st_frame), max_corners=max_corners,
-            quality_level=quality_level, min_distance=min_distance, win_size=win_size, max_level=max_level,
-            max_fb_error=max_fb_error, border_margin=border_margin)
-        if len(gt_points) == 0:
+    for result in per_frame:
+        if result is None:
             continue
-        mean_abs = np.abs(st_points - gt_points).mean(axis=0)
-        sums += np.array([mean_abs[0], mean_abs[1], mean_abs[0] / width, mean_abs[1] / height])
+        sums += np.array([result[0], result[1], result[0] / width, result[1] / height])
         num_valid += 1
     return {
         "sum_dx_px": torch.tensor(sums[0], dtype=torch.float64),
@@ -187,7 +294,7 @@ def _feature_displacement_update(
         "sum_dx": torch.tensor(sums[2], dtype=torch.float64),
         "sum_dy": torch.tensor(sums[3], dtype=torch.float64),
         "num_valid_frames": torch.tensor(num_valid, dtype=torch.int64),
-        "num_skipped_frames": torch.tensor(stabilized.shape[0] - num_valid, dtype=torch.int64),
+        "num_skipped_frames": torch.tensor(len(per_frame) - num_valid, dtype=torch.int64),
     }
 
 
@@ -217,6 +324,7 @@ def feature_displacement(
     max_level: int = 3,
     max_fb_error: float = 1.0,
     border_margin: Optional[float] = None,
+    working_size: Optional[int] = None,
 ) -> Dict[str, Tensor]:
     """Mean distance between features of ground-truth and stabilised frames, Eq. 3.3 / 3.4.
 
@@ -248,6 +356,9 @@ def feature_displacement(
         max_fb_error: forward-backward consistency threshold in pixels.
         border_margin: smallest distance in pixels of a kept feature to the frame border, ``None`` for
             ``win_size // 2``.
+        working_size: track at a working resolution, the long side at most this many pixels (``None``: full
+            resolution); the pixel settings above are then in working pixels and the distances are scaled back
+            to full-frame pixels (see :func:`displacement_of_gray_pair`).
 
     Returns:
         Dict of scalar tensors: ``dx`` = D_f(x) and ``dy`` = D_f(y) (fractions of the width / height),
@@ -257,7 +368,7 @@ def feature_displacement(
     stats = _feature_displacement_update(stabilized, ground_truth, max_corners=max_corners,
                                          quality_level=quality_level, min_distance=min_distance,
                                          win_size=win_size, max_level=max_level, max_fb_error=max_fb_error,
-                                         border_margin=border_margin)
+                                         border_margin=border_margin, working_size=working_size)
     out = _feature_displacement_compute(**stats)
     return {k: v.to(stabilized.device, stabilized.dtype) if v.is_floating_point() else v.to(stabilized.device)
             for k, v in out.items()}
