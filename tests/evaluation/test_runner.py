@@ -45,7 +45,7 @@ class TestEvaluateDataset:
                 assert set(METRICS) <= set(record["metrics"])
                 if record["kind"] != "reference":
                     assert record["wall_s"] > 0 and record["fps"] > 0
-        assert sorted(os.listdir(out)) == ["charts", "report.md", "results.json"]  # scratch folder removed
+        assert sorted(os.listdir(out)) == [".clip-cache", "charts", "report.md", "results.json"]  # scratch removed
 
     def test_oracle_beats_input(self, evaluation):
         results, _, _ = evaluation
