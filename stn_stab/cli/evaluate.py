@@ -36,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-videos", type=int, default=None, help="evaluate only the first N clips")
     parser.add_argument("--threads", type=int, default=1,
                         help="threads of every system and of the metrics (1: comparable timings)")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="worker processes scoring clips and methods in parallel (1; >1: timings not comparable)")
     parser.add_argument("--in-process", action="store_true",
                         help="run our systems inside this process: faster, but timings exclude start-up, no RSS")
     parser.add_argument("--keep-videos", action="store_true", help="keep every output under REPORT_DIR/videos/")
@@ -49,7 +51,7 @@ def command_line(args: argparse.Namespace) -> str:
     """The canonical command reproducing ``args`` (every option spelled out, the paths as given)."""
     parts = ["python", "-m", "stn_stab", "evaluate", "--dataset", args.dataset, "--out", args.out,
              "--methods", *args.methods, "--peers" if args.peers else "--no-peers", "--threads", str(args.threads),
-             "--detector", args.detector]
+             "--jobs", str(args.jobs), "--detector", args.detector]
     if args.max_videos is not None:
         parts += ["--max-videos", str(args.max_videos)]
     parts += [flag for flag, on in (("--in-process", args.in_process), ("--keep-videos", args.keep_videos)) if on]
@@ -69,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
         settings = EvaluationSettings(
             dataset=args.dataset, out=args.out, methods=resolve_methods(list(args.methods)), peers=args.peers,
             max_videos=args.max_videos, threads=args.threads, in_process=args.in_process,
-            keep_videos=args.keep_videos, quiet=args.quiet, detector=args.detector, command=command_line(args))
+            keep_videos=args.keep_videos, quiet=args.quiet, detector=args.detector, command=command_line(args),
+            jobs=args.jobs)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # library chatter (torch, kornia) is not the user's concern
             return evaluate_dataset(settings)

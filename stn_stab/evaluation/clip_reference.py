@@ -68,7 +68,7 @@ class ScoringOptions:
     detector: str = "auto"
     alpha: float = STAB_ALPHA
     working_size: Optional[int] = WORKING_SIZE
-    chunk_frames: int = 16
+    chunk_frames: int = 8
     jpeg_quality: int = JPEG_QUALITY
     ransac_reproj_threshold: float = RANSAC_REPROJ_THRESHOLD
     decode_threads: int = 0

@@ -111,3 +111,40 @@ class TestEvaluateDataset:
         (tmp_path / "file").write_text("x")
         with pytest.raises(ValueError, match="not a folder"):
             evaluate_dataset(EvaluationSettings(tiny_dataset, str(tmp_path / "file")))
+
+
+def _metrics(results):
+    return {(video["id"], name): record.get("metrics") for video in results["videos"]
+            for name, record in video["methods"].items()}
+
+
+class TestOncePerClipAndJobs:
+    def test_clip_reference_computed_once_per_clip_and_cached(self, tiny_dataset, tmp_path, monkeypatch):
+        from stn_stab.evaluation import clip_reference
+
+        calls = []
+        compute = clip_reference.compute_clip_reference
+        monkeypatch.setattr(clip_reference, "compute_clip_reference",
+                            lambda *args, **kwargs: (calls.append(args[0]), compute(*args, **kwargs))[1])
+        settings = EvaluationSettings(dataset=tiny_dataset, out=str(tmp_path / "r"), methods=["translation-ewma"],
+                                      peers=False, in_process=True, quiet=True)
+        first = evaluate_dataset(settings)
+        # 2 clips x 3 rows (input, oracle, translation-ewma) scored, the reference computed once per clip
+        assert len(calls) == NUM_CLIPS and len(set(calls)) == NUM_CLIPS
+        again = evaluate_dataset(settings)
+        assert len(calls) == NUM_CLIPS  # the second evaluation reads the cache
+        assert _metrics(again) == _metrics(first)
+
+    def test_jobs_give_the_same_scores(self, tiny_dataset, tmp_path):
+        common = dict(dataset=tiny_dataset, methods=["translation-ewma"], peers=False, in_process=True, quiet=True,
+                      max_videos=1)
+        serial = evaluate_dataset(EvaluationSettings(out=str(tmp_path / "one"), **common))
+        parallel = evaluate_dataset(EvaluationSettings(out=str(tmp_path / "two"), jobs=2, **common))
+        assert list(parallel["methods"]) == list(serial["methods"])
+        assert parallel["settings"]["jobs"] == 2
+        assert _metrics(parallel) == _metrics(serial)
+        assert parallel["videos"][0]["motion_error"] == serial["videos"][0]["motion_error"]
+
+    def test_bad_jobs(self, tiny_dataset, tmp_path):
+        with pytest.raises(ValueError, match="--jobs"):
+            evaluate_dataset(EvaluationSettings(dataset=tiny_dataset, out=str(tmp_path), jobs=0, quiet=True))
