@@ -167,37 +167,8 @@ def _frames(path: str) -> int:
     return probe_video(path).num_frames
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--speed-size", default="1280x720")
-    parser.add_argument("--speed-seconds", type=float, default=5.0)
-    parser.add_argument("--fps", type=float, default=30.0)
-    parser.add_argument("--dataset", default=None, help="time the first clip of this make-dataset folder instead")
-    parser.add_argument("--old-frames", type=int, default=30, help="frames of the whole-tensor peer (0: skip it)")
-    parser.add_argument("--rss-size", default="1920x1080")
-    parser.add_argument("--rss-seconds", type=float, nargs="*", default=[5.0, 20.0])
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--workdir", default=os.path.join(tempfile.gettempdir(), "bench_evaluate"))
-    parser.add_argument("--out", default=os.path.join(REPO_ROOT, "bench", "results", "evaluate.md"))
-    parser.add_argument("--child", choices=["new", "old", "vmaf"], help=argparse.SUPPRESS)
-    for name in ("--gt", "--unstable", "--output", "--cache"):
-        parser.add_argument(name, help=argparse.SUPPRESS)
-    args = parser.parse_args()
-    if args.child:
-        child(args)
-        return
-
-    rows: List[List[Any]] = []
-    data: Dict[str, Any] = {"machine": machine_info(args.threads), "runs": []}
-
-    def record(label: str, clip: str, frames: int, measured: Dict[str, Any]) -> None:
-        rows.append([label, clip, frames, measured["wall_s"], measured["cpu_s"], measured["peak_rss_mb"],
-                     measured["load_avg_1min"]])
-        data["runs"].append({"label": label, "clip": clip, "frames": frames, **measured})
-        print(f"{label:48s} {clip:22s} {frames:5d} frames  wall {measured['wall_s']:7.1f} s  cpu "
-              f"{measured['cpu_s']:7.1f} s  peak RSS {measured['peak_rss_mb']:6.0f} MB  load "
-              f"{measured['load_avg_1min']:.1f}", flush=True)
-
+def speed_runs(args: argparse.Namespace, record: Any) -> None:
+    """The speed rows: first / further method, VMAF alone, the whole-tensor peer on a cut."""
     width, height = (int(v) for v in args.speed_size.split("x"))
     if args.dataset:
         from stn_stab.data.dataset import load_dataset
@@ -222,13 +193,53 @@ def main() -> None:
                                                                                   cache))
     record("streaming, further method (reference cached)", speed_name, num, measure("new", speed, args.threads,
                                                                                   cache))
-    record("streaming, no reference (all on the way)", speed_name, num, measure("new", speed, args.threads))
+    if args.no_reference_row:
+        record("streaming, no reference (all on the way)", speed_name, num, measure("new", speed,
+                                                                                 args.threads))
     record("VMAF alone (libvmaf)", speed_name, num, measure("vmaf", speed, args.threads))
     if args.old_frames:
         cut = cut_clip(speed, args.old_frames, os.path.join(args.workdir, f"cut_{args.old_frames}_{num}"))
         record("whole tensors (today's score_video + ResPrev)", speed_name, _frames(cut[0]),
                measure("old", cut, args.threads))
         record("streaming, no reference, same cut", speed_name, _frames(cut[0]), measure("new", cut, args.threads))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--speed-size", default="1280x720")
+    parser.add_argument("--speed-seconds", type=float, default=5.0)
+    parser.add_argument("--fps", type=float, default=30.0)
+    parser.add_argument("--dataset", default=None, help="time the first clip of this make-dataset folder instead")
+    parser.add_argument("--old-frames", type=int, default=30, help="frames of the whole-tensor peer (0: skip it)")
+    parser.add_argument("--rss-size", default="1920x1080")
+    parser.add_argument("--rss-seconds", type=float, nargs="*", default=[5.0, 20.0])
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--skip-speed", action="store_true", help="only the memory runs")
+    parser.add_argument("--no-reference-row", action="store_true",
+                        help="also time the streaming scoring without any clip reference")
+    parser.add_argument("--workdir", default=os.path.join(tempfile.gettempdir(), "bench_evaluate"))
+    parser.add_argument("--out", default=os.path.join(REPO_ROOT, "bench", "results", "evaluate.md"))
+    parser.add_argument("--child", choices=["new", "old", "vmaf"], help=argparse.SUPPRESS)
+    for name in ("--gt", "--unstable", "--output", "--cache"):
+        parser.add_argument(name, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        child(args)
+        return
+
+    rows: List[List[Any]] = []
+    data: Dict[str, Any] = {"machine": machine_info(args.threads), "runs": []}
+
+    def record(label: str, clip: str, frames: int, measured: Dict[str, Any]) -> None:
+        rows.append([label, clip, frames, measured["wall_s"], measured["cpu_s"], measured["peak_rss_mb"],
+                     measured["load_avg_1min"]])
+        data["runs"].append({"label": label, "clip": clip, "frames": frames, **measured})
+        print(f"{label:48s} {clip:22s} {frames:5d} frames  wall {measured['wall_s']:7.1f} s  cpu "
+              f"{measured['cpu_s']:7.1f} s  peak RSS {measured['peak_rss_mb']:6.0f} MB  load "
+              f"{measured['load_avg_1min']:.1f}", flush=True)
+
+    if not args.skip_speed:
+        speed_runs(args, record)
 
     width, height = (int(v) for v in args.rss_size.split("x"))
     for seconds in args.rss_seconds:

@@ -60,7 +60,12 @@ from stn_stab.metrics.functional import (
     video_mse_per_frame,
     video_ssim_per_frame,
 )
-from stn_stab.metrics.functional._features import gray_from_rgb_uint8, jpeg_num_bytes_rgb_uint8, working_shape
+from stn_stab.metrics.functional._features import (
+    gray_from_rgb_uint8,
+    jpeg_num_bytes_rgb_uint8,
+    resize_matrix,
+    working_shape,
+)
 from stn_stab.metrics.functional.no_reference import DescribedFrame, accumulate_camera_path, describe_output_as_input
 from stn_stab.metrics.functional.reference import displacement_of_gray_pair, feature_displacement_statistics
 
@@ -221,11 +226,13 @@ def score_files(output_path: str, ground_truth_path: str, unstable_path: str,
     * D_f(x) / D_f(y) and Stab's displacement: tracked once per frame at the working resolution
       (:func:`~stn_stab.metrics.functional.reference.displacement_of_gray_pair`), the statistics fed to both
       :class:`FeatureDisplacement` and :class:`Stab`;
-    * the stability score and Stab's path: each output frame is described once at its working resolution, the
-      consecutive fits (in full-frame pixels) go to :class:`StabilityScore`, and the path rows they add
+    * the stability score and Stab's path: the consecutive fits of the output (in its full-frame pixels) go to
+      :class:`StabilityScore`, and the path rows they add
       (:func:`~stn_stab.metrics.functional.no_reference.accumulate_camera_path`) to :class:`Stab`;
     * cropping ratio and distortion: one input -> output fit per frame (the input's features from
-      ``reference`` when given) for both;
+      ``reference`` when given) for both. At a working resolution each output frame is described once, at the
+      input's working shape (the reference code brings outputs to the input's size), for both kinds of fit;
+      at full resolution at its own size and at the input's, as :func:`score_video` does;
     * ResPrev: the output's JPEG bytes per pixel against the ground truth's (from ``reference`` when given);
     * ITF and the final resolution: the output alone.
 
@@ -272,7 +279,11 @@ def score_files(output_path: str, ground_truth_path: str, unstable_path: str,
         out_rows, out_cols = _crop_box(out_size, in_size)
         gt_rows, gt_cols = _crop_box(in_size, out_size)
         in_small = working_shape(un_chunk[0].shape[0], un_chunk[0].shape[1], working)
-        same_shape = tuple(out_size) == tuple(un_chunk[0].shape[:2])
+        in_full = tuple(un_chunk[0].shape[:2])
+        # at full resolution the output is described at its own size and, resized to the input's, again (as the
+        # reference code); at a working resolution once, at the input's working shape
+        one_description = working is not None or tuple(out_size) == in_full
+        in_map = resize_matrix(in_full[0], in_full[1], in_small[0], in_small[1])
         out_crops = [frame[out_rows, out_cols] for frame in out_chunk]
         gt_crops = [frame[gt_rows, gt_cols] for frame in gt_chunk]
         mse.update_decoded(out_crops, gt_crops)
@@ -291,7 +302,14 @@ def score_files(output_path: str, ground_truth_path: str, unstable_path: str,
             per_frame.append(displacement_of_gray_pair(
                 np.ascontiguousarray(out_gray[out_rows, out_cols]), np.ascontiguousarray(gt_gray[gt_rows, gt_cols]),
                 working))
-            described = features.describe(out_gray)
+            if one_description:
+                # one description per output frame, at the input's working shape, for both the consecutive fits
+                # (mapped back to the output's pixels) and the fit against the input (to the input's pixels)
+                described = features.describe(out_gray, in_small)
+                out_as_in = DescribedFrame(described.points, described.descriptors, in_map)
+            else:
+                described = features.describe(out_gray)
+                out_as_in = describe_output_as_input(features, out_gray, tuple(un_frame.shape[:2]), in_small)
             if previous is not None:
                 step = features.fit(previous, described)
                 if step is not None:
@@ -303,8 +321,6 @@ def score_files(output_path: str, ground_truth_path: str, unstable_path: str,
             else:
                 un_described = features.describe(gray_from_rgb_uint8(un_frame))
                 gt_bpp.append(jpeg_num_bytes_rgb_uint8(gt_frame, options.jpeg_quality) / (in_size[0] * in_size[1]))
-            out_as_in = described if same_shape else describe_output_as_input(
-                features, out_gray, tuple(un_frame.shape[:2]), in_small)
             fitted = features.fit(un_described, out_as_in)
             if fitted is not None:
                 out_homo_in[k], fit_valid[k] = fitted, True

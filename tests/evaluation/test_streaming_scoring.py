@@ -98,11 +98,13 @@ class TestScoreFilesEquivalence:
         assert scores["frames"] == gt.shape[0] and scores["frames_out"] == gt.shape[0] + 4
 
 
-#: working resolution (long side halved, as 1280 -> 640) against full resolution, on a 480x270 clip
+#: working resolution (long side halved, as 1280 -> 640) against full resolution, on a 480x270 clip: the
+#: shaky input scored as an output (a path with real shake), and a 10 % crop of the shifted ground truth
 RESOLUTION_TOLERANCE = {
-    "dx_px": 0.1, "dy_px": 0.1,  # pixels of the full frame
-    "cropping_ratio": 0.01, "cropping_ratio_min": 0.01, "distortion": 0.01, "distortion_mean": 0.01,
-    "stability": 0.03, "stability_mean": 0.03, "stab": 0.002,
+    "input": {"dx_px": 0.1, "dy_px": 0.1, "stability": 0.03, "stability_mean": 0.03, "stab": 0.002,
+              "cropping_ratio": 0.01, "distortion": 0.01},
+    "cropped": {"dx_px": 0.1, "dy_px": 0.1,  # pixels of the full frame
+                "cropping_ratio": 0.01, "cropping_ratio_min": 0.01, "distortion": 0.01, "distortion_mean": 0.01},
 }
 
 
@@ -115,18 +117,20 @@ class TestWorkingResolution:
         cropped = str(folder / "cropped.mp4")
         # a 10 % border crop of the ground truth, shifted by 2 px: a known zoom and a known displacement
         height, width = gt.shape[-2:]
-        write_video(cropped, torch.roll(gt, shifts=2, dims=-1)[..., 14:height - 14, 24:width - 24]
-                    .contiguous(), 25.0)
-        return gt_path, unstable_path, cropped
+        write_video(cropped, torch.roll(gt, shifts=2, dims=-1)[..., 14:height - 14, 24:width - 24].contiguous(),
+                    25.0)
+        return gt_path, unstable_path, {"input": unstable_path, "cropped": cropped}
 
-    def test_agrees_with_full_resolution(self, clip):
-        gt_path, unstable_path, output = clip
-        full = score_files(output, gt_path, unstable_path, ScoringOptions(working_size=None))
-        half = score_files(output, gt_path, unstable_path, ScoringOptions(working_size=240))
-        for key, tolerance in RESOLUTION_TOLERANCE.items():
+    @pytest.mark.parametrize("name", ["input", "cropped"])
+    def test_agrees_with_full_resolution(self, clip, name):
+        gt_path, unstable_path, outputs = clip
+        full = score_files(outputs[name], gt_path, unstable_path, ScoringOptions(working_size=None))
+        half = score_files(outputs[name], gt_path, unstable_path, ScoringOptions(working_size=240))
+        for key, tolerance in RESOLUTION_TOLERANCE[name].items():
             assert half[key] == pytest.approx(full[key], abs=tolerance), (key, half[key], full[key])
-        # results are in full-frame units: the 2 px shift reads as 2 px at either resolution
-        assert full["dx_px"] == pytest.approx(2.0, abs=0.2) and half["dx_px"] == pytest.approx(2.0, abs=0.2)
+        if name == "cropped":  # results are in full-frame units: the 2 px shift reads as 2 px at either resolution
+            assert full["dx_px"] == pytest.approx(2.0, abs=0.2) and half["dx_px"] == pytest.approx(2.0, abs=0.2)
+            assert half["cropping_ratio"] == pytest.approx(0.9, abs=0.015)
         # MSE / SSIM / ResPrev / ITF never use the working resolution
         for key in ("mse", "ssim", "res_prev", "itf", "final_resolution"):
             assert half[key] == full[key], key

@@ -6,7 +6,7 @@ results back to the device of their inputs. Frames are ``(C, H, W)`` float tenso
 the centre of the top-left pixel (OpenCV's convention).
 """
 
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import cv2
 import numpy as np
@@ -176,6 +176,44 @@ def resolve_detector(detector: str) -> str:
     return detector
 
 
+#: query descriptors per block of the matrix-product matcher (bounds its distance matrix to block x train floats)
+MATCH_BLOCK = 1024
+
+
+def _whole_numbers(descriptors: np.ndarray) -> bool:
+    """Whether float descriptors hold whole numbers in ``[0, 255]`` (OpenCV's SIFT rounds them so)."""
+    return bool(descriptors.dtype == np.float32 and descriptors.size
+                and descriptors.min() >= 0.0 and descriptors.max() <= 255.0
+                and np.array_equal(descriptors, np.round(descriptors)))
+
+
+def _ratio_test_matches_gemm(query: np.ndarray, train: np.ndarray) -> Tuple[List[int], List[int]]:
+    """The matches of ``BFMatcher(NORM_L2).knnMatch(k=2)`` + Lowe's ratio test, from matrix products.
+
+    For descriptors of whole numbers in [0, 255] (SIFT's) every squared distance
+    ``|q|^2 + |t|^2 - 2 q.t`` is a whole number below 2^24, so float32 matrix products compute it exactly, as
+    the brute-force matcher does; the distances (their float32 square roots) and hence the kept matches are the
+    same, found several times faster. An exact tie for the nearest neighbour fails the ratio test either way, so
+    the order in which ties are broken does not matter. Queries go in blocks of :data:`MATCH_BLOCK` rows.
+
+    Returns:
+        ``(query_index, train_index)`` of the kept matches, in query order.
+    """
+    query_t, train_t = torch.from_numpy(query), torch.from_numpy(train)
+    train_sq = (train_t * train_t).sum(dim=1)
+    query_index: List[int] = []
+    train_index: List[int] = []
+    for start in range(0, query_t.shape[0], MATCH_BLOCK):
+        block = query_t[start:start + MATCH_BLOCK]
+        squared = (block * block).sum(dim=1, keepdim=True) + train_sq[None, :] - 2.0 * (block @ train_t.T)
+        values, indices = torch.topk(squared, k=2, dim=1, largest=False)
+        distances = torch.sqrt(values.clamp(min=0.0)).double()  # float32 roots, as the matcher's
+        keep = torch.nonzero(distances[:, 0] < LOWE_RATIO * distances[:, 1]).flatten()
+        query_index.extend((keep + start).tolist())
+        train_index.extend(indices[keep, 0].tolist())
+    return query_index, train_index
+
+
 class HomographyEstimator:
     """Fit homographies between grey frames from matched SIFT or ORB features and RANSAC.
 
@@ -226,12 +264,17 @@ class HomographyEstimator:
         dst_points, dst_descriptors = dst
         if src_descriptors is None or dst_descriptors is None or len(dst_points) < 2:
             return None
-        good = [pair[0] for pair in self._matcher.knnMatch(src_descriptors, dst_descriptors, k=2)
-                if len(pair) == 2 and pair[0].distance < LOWE_RATIO * pair[1].distance]
-        if len(good) <= MIN_MATCH_COUNT:
+        if self.detector == "sift" and _whole_numbers(src_descriptors) and _whole_numbers(dst_descriptors):
+            query_index, train_index = _ratio_test_matches_gemm(src_descriptors, dst_descriptors)
+        else:
+            good = [pair[0] for pair in self._matcher.knnMatch(src_descriptors, dst_descriptors, k=2)
+                    if len(pair) == 2 and pair[0].distance < LOWE_RATIO * pair[1].distance]
+            query_index = [m.queryIdx for m in good]
+            train_index = [m.trainIdx for m in good]
+        if len(query_index) <= MIN_MATCH_COUNT:
             return None
-        src_matched = src_points[[m.queryIdx for m in good]].reshape(-1, 1, 2)
-        dst_matched = dst_points[[m.trainIdx for m in good]].reshape(-1, 1, 2)
+        src_matched = src_points[query_index].reshape(-1, 1, 2)
+        dst_matched = dst_points[train_index].reshape(-1, 1, 2)
         cv2.setRNGSeed(self.ransac_seed)
         dst_homo_src, _ = cv2.findHomography(src_matched, dst_matched, cv2.RANSAC,
                                              self.ransac_reproj_threshold)
