@@ -147,6 +147,15 @@ def render_markdown(results: Dict[str, Any]) -> str:
         "GT.mp4 cropped to the output's size. ↑ higher is better, ↓ lower is better.",
         "",
     ]
+    if "working_size" in settings:  # results written before the working resolution existed have none
+        working = settings["working_size"]
+        lines += [("Feature-based metrics (D_f, cropping, distortion, stability, Stab) at full resolution."
+                   if working is None else
+                   f"Feature-based metrics (D_f, cropping, distortion, stability, Stab) at a working resolution of "
+                   f"at most {working} px on the long side, reported in full-frame units."), ""]
+        if settings.get("jobs", 1) > 1:
+            lines += [f"{settings['jobs']} runs in parallel: wall times and fps include their competition for "
+                      "the CPU.", ""]
     for name, reason in results.get("skipped", {}).items():
         lines.append(f"- {name} skipped: {reason}")
     if vmaf_unavailable:

@@ -117,3 +117,17 @@ class TestWriteReport:
         assert len(written) == len([k for k in METRICS if k not in ("vmaf", "dx", "dy", "res_prev", "stab",
                                                                     "cropping_ratio", "distortion", "stability",
                                                                     "stability_mean", "itf")]) + 1
+
+
+class TestScoringSettingsLine:
+    def test_working_resolution_and_jobs_are_stated(self):
+        results = _results()
+        results["summary"] = summarize(results)
+        assert "working resolution" not in render_markdown(results)  # older results: no line
+        results["settings"].update(working_size=640, jobs=3)
+        text = render_markdown(results)
+        assert "at most 640 px on the long side, reported in full-frame units" in text
+        assert "3 runs in parallel" in text
+        results["settings"].update(working_size=None, jobs=1)
+        text = render_markdown(results)
+        assert "at full resolution" in text and "in parallel" not in text
