@@ -14,6 +14,8 @@ written to a temporary folder and renamed into place when complete. Features are
 read back one chunk at a time, so memory stays bounded however long the clip.
 """
 
+import ctypes
+import ctypes.util
 import hashlib
 import json
 import os
@@ -39,7 +41,8 @@ from stn_stab.metrics.functional._features import (
 from stn_stab.metrics.functional.no_reference import DescribedFrame, WorkingFeatures
 
 __all__ = ["CACHE_FOLDER", "CACHE_VERSION", "WORKING_SIZE", "ClipReference", "ScoringOptions",
-           "compute_clip_reference", "file_sha256", "prepare_clip_reference", "rgb_frames"]
+           "compute_clip_reference", "file_sha256", "prepare_clip_reference", "release_free_memory",
+           "rgb_frames"]
 
 #: bump when what is cached, or how, changes: older entries are then never read
 CACHE_VERSION = 1
@@ -89,6 +92,23 @@ class ScoringOptions:
         return {"detector": resolve_detector(self.detector), "working_size": self.working_size,
                 "chunk_frames": self.chunk_frames, "jpeg_quality": self.jpeg_quality,
                 "ransac_reproj_threshold": self.ransac_reproj_threshold}
+
+
+def _malloc_trim() -> Callable[[], None]:
+    """glibc's ``malloc_trim(0)``, or a no-op where the C library has none (not glibc)."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):
+        return lambda: None
+    trim.argtypes = [ctypes.c_size_t]
+    return lambda: None if trim(0) else None
+
+
+#: hand the free heap memory back to the system. Per-frame arrays of many sizes (frames, SSIM maps, descriptor
+#: blocks) fragment glibc's heap, and the resident memory then creeps up chunk after chunk although nothing is
+#: kept; trimming after each chunk keeps it flat (measured: a few hundred MB less at 720p)
+release_free_memory = _malloc_trim()
 
 
 def rgb_frames(path: str, options: ScoringOptions, max_frames: Optional[int] = None) -> Iterator[List[np.ndarray]]:
@@ -223,6 +243,7 @@ def compute_clip_reference(ground_truth_path: str, unstable_path: str, options: 
         _save_features(os.path.join(folder, f"features_{chunk_index:06d}.npz"), described)
         chunk_index += 1
         num += len(gt_chunk)
+        release_free_memory()
         if progress is not None:
             progress(len(gt_chunk))
     if num == 0:

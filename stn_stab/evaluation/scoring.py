@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from stn_stab.evaluation.clip_reference import ClipReference, ScoringOptions, rgb_frames
+from stn_stab.evaluation.clip_reference import ClipReference, ScoringOptions, release_free_memory, rgb_frames
 from stn_stab.metrics import (
     CroppingRatio,
     DistortionValue,
@@ -342,6 +342,7 @@ def score_files(output_path: str, ground_truth_path: str, unstable_path: str,
         distortion.update_from_homographies(homographies, valid)
         res_prev.update_from_sizes(torch.tensor(st_bpp, dtype=torch.float64), torch.tensor(gt_bpp, dtype=torch.float64))
         index += len(out_chunk)
+        release_free_memory()
         if progress is not None:
             progress(len(out_chunk))
     if index < 3:
