@@ -1,7 +1,7 @@
 """Speed and peak memory of scoring one method's output in ``stn-stab evaluate``: streaming vs whole tensors.
 
 Each measurement runs in a fresh child process (``--child``), which reports its wall time, CPU time (user + system,
-``resource.getrusage``) and peak RSS (``ru_maxrss``): what one ``score`` call of the runner costs. Measured:
+``resource.getrusage``) and peak RSS (``VmHWM``): what one ``score`` call of the runner costs. Measured:
 
 1. **speed** on a clip of ``--speed-size`` / ``--speed-seconds`` (default 5 s of 720p at 30 fps): every metric but
    VMAF with :func:`stn_stab.evaluation.scoring.score_files` at the default working resolution, once as the clip's
@@ -143,7 +143,17 @@ def child(args: argparse.Namespace) -> None:
         result.update(score_files(args.output, args.gt, args.unstable, options, reference))
     usage = resource.getrusage(resource.RUSAGE_SELF)
     print(json.dumps({"wall_s": time.perf_counter() - started, "cpu_s": usage.ru_utime + usage.ru_stime - started_cpu,
-                      "peak_rss_mb": usage.ru_maxrss / 1024.0, "scores": result}))
+                      "peak_rss_mb": _peak_rss_mb(), "scores": result}))
+
+
+def _peak_rss_mb() -> float:
+    """This process's own peak resident memory (``VmHWM``). Not ``ru_maxrss``: Linux carries the parent's resident
+    size at the fork into the child's ``ru_maxrss`` across ``exec``, so a big parent would show in every child."""
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def measure(kind: str, paths: Tuple[str, str, str], threads: int, cache: Optional[str] = None) -> Dict[str, Any]:
