@@ -6,7 +6,7 @@ results back to the device of their inputs. Frames are ``(C, H, W)`` float tenso
 the centre of the top-left pixel (OpenCV's convention).
 """
 
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import cv2
 import numpy as np
@@ -176,6 +176,44 @@ def resolve_detector(detector: str) -> str:
     return detector
 
 
+#: query descriptors per block of the matrix-product matcher (bounds its distance matrix to block x train floats)
+MATCH_BLOCK = 1024
+
+
+def _whole_numbers(descriptors: np.ndarray) -> bool:
+    """Whether float descriptors hold whole numbers in ``[0, 255]`` (OpenCV's SIFT rounds them so)."""
+    return bool(descriptors.dtype == np.float32 and descriptors.size
+                and descriptors.min() >= 0.0 and descriptors.max() <= 255.0
+                and np.array_equal(descriptors, np.round(descriptors)))
+
+
+def _ratio_test_matches_gemm(query: np.ndarray, train: np.ndarray) -> Tuple[List[int], List[int]]:
+    """The matches of ``BFMatcher(NORM_L2).knnMatch(k=2)`` + Lowe's ratio test, from matrix products.
+
+    For descriptors of whole numbers in [0, 255] (SIFT's) every squared distance
+    ``|q|^2 + |t|^2 - 2 q.t`` is a whole number below 2^24, so float32 matrix products compute it exactly, as
+    the brute-force matcher does; the distances (their float32 square roots) and hence the kept matches are the
+    same, found several times faster. An exact tie for the nearest neighbour fails the ratio test either way, so
+    the order in which ties are broken does not matter. Queries go in blocks of :data:`MATCH_BLOCK` rows.
+
+    Returns:
+        ``(query_index, train_index)`` of the kept matches, in query order.
+    """
+    query_t, train_t = torch.from_numpy(query), torch.from_numpy(train)
+    train_sq = (train_t * train_t).sum(dim=1)
+    query_index: List[int] = []
+    train_index: List[int] = []
+    for start in range(0, query_t.shape[0], MATCH_BLOCK):
+        block = query_t[start:start + MATCH_BLOCK]
+        squared = (block * block).sum(dim=1, keepdim=True) + train_sq[None, :] - 2.0 * (block @ train_t.T)
+        values, indices = torch.topk(squared, k=2, dim=1, largest=False)
+        distances = torch.sqrt(values.clamp(min=0.0)).double()  # float32 roots, as the matcher's
+        keep = torch.nonzero(distances[:, 0] < LOWE_RATIO * distances[:, 1]).flatten()
+        query_index.extend((keep + start).tolist())
+        train_index.extend(indices[keep, 0].tolist())
+    return query_index, train_index
+
+
 class HomographyEstimator:
     """Fit homographies between grey frames from matched SIFT or ORB features and RANSAC.
 
@@ -226,15 +264,98 @@ class HomographyEstimator:
         dst_points, dst_descriptors = dst
         if src_descriptors is None or dst_descriptors is None or len(dst_points) < 2:
             return None
-        good = [pair[0] for pair in self._matcher.knnMatch(src_descriptors, dst_descriptors, k=2)
-                if len(pair) == 2 and pair[0].distance < LOWE_RATIO * pair[1].distance]
-        if len(good) <= MIN_MATCH_COUNT:
+        if self.detector == "sift" and _whole_numbers(src_descriptors) and _whole_numbers(dst_descriptors):
+            query_index, train_index = _ratio_test_matches_gemm(src_descriptors, dst_descriptors)
+        else:
+            good = [pair[0] for pair in self._matcher.knnMatch(src_descriptors, dst_descriptors, k=2)
+                    if len(pair) == 2 and pair[0].distance < LOWE_RATIO * pair[1].distance]
+            query_index = [m.queryIdx for m in good]
+            train_index = [m.trainIdx for m in good]
+        if len(query_index) <= MIN_MATCH_COUNT:
             return None
-        src_matched = src_points[[m.queryIdx for m in good]].reshape(-1, 1, 2)
-        dst_matched = dst_points[[m.trainIdx for m in good]].reshape(-1, 1, 2)
+        src_matched = src_points[query_index].reshape(-1, 1, 2)
+        dst_matched = dst_points[train_index].reshape(-1, 1, 2)
         cv2.setRNGSeed(self.ransac_seed)
         dst_homo_src, _ = cv2.findHomography(src_matched, dst_matched, cv2.RANSAC,
                                              self.ransac_reproj_threshold)
         if dst_homo_src is None or not np.isfinite(dst_homo_src).all() or abs(dst_homo_src[2, 2]) < 1e-12:
             return None
         return dst_homo_src / dst_homo_src[2, 2]
+
+
+def check_working_size(working_size: Optional[int]) -> None:
+    """Raise a typed error unless ``working_size`` is ``None`` or an int long side of at least 16 pixels."""
+    if working_size is None:
+        return
+    if isinstance(working_size, bool) or not isinstance(working_size, int):
+        raise TypeError(f"working_size must be an int or None, got {type(working_size).__name__}.")
+    if working_size < 16:
+        raise ValueError(f"working_size must be >= 16 pixels (or None for full resolution), got {working_size}.")
+
+
+def working_shape(height: int, width: int, working_size: Optional[int]) -> Tuple[int, int]:
+    """``(h, w)`` of a ``height x width`` frame shrunk so that its long side is at most ``working_size``.
+
+    The aspect ratio is kept (each side rounded to the nearest pixel, at least 1); frames already small enough,
+    and every frame when ``working_size`` is ``None``, keep their size (never upscaled).
+    """
+    check_working_size(working_size)
+    if working_size is None or max(height, width) <= working_size:
+        return height, width
+    scale = working_size / max(height, width)
+    return max(1, int(round(height * scale))), max(1, int(round(width * scale)))
+
+
+def resize_gray(gray: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Resize an ``(H, W)`` uint8 frame to ``(height, width)``: ``INTER_AREA`` to shrink, bilinear otherwise.
+
+    Area averaging is the anti-aliased way down (block means); enlarging (an output cropped smaller than the
+    input, brought to the input's size as the reference code does) is bilinear, as in that code. The frame
+    is returned as it is when it already has the size.
+    """
+    if gray.shape[:2] == (height, width):
+        return gray
+    shrinking = height <= gray.shape[0] and width <= gray.shape[1]
+    return cv2.resize(gray, (width, height), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
+
+
+def resize_matrix(from_height: int, from_width: int, to_height: int, to_width: int) -> np.ndarray:
+    """``to_homo_from``: 3x3 float64 map of pixel coordinates of a frame to those of the frame resized.
+
+    OpenCV's resize puts pixel centres at ``x_to = (x_from + 0.5) * to_width / from_width - 0.5`` (the same
+    along y), which this affine matrix encodes. A homography fitted between two resized frames,
+    ``b_homo_a_small``, is ``b_homo_a = inv(to_homo_from_b) @ b_homo_a_small @ to_homo_from_a`` in the
+    pixels of the full frames.
+    """
+    scale_x = to_width / from_width
+    scale_y = to_height / from_height
+    return np.array([[scale_x, 0.0, 0.5 * scale_x - 0.5], [0.0, scale_y, 0.5 * scale_y - 0.5], [0.0, 0.0, 1.0]])
+
+
+def to_full_resolution(b_homo_a_small: np.ndarray, small_homo_full_a: np.ndarray,
+                       small_homo_full_b: np.ndarray) -> np.ndarray:
+    """A homography fitted between resized frames, in the full frames' pixels (``[2, 2] == 1``).
+
+    Args:
+        b_homo_a_small: 3x3 map from resized frame ``a`` to resized frame ``b``.
+        small_homo_full_a: :func:`resize_matrix` of frame ``a`` (full -> resized).
+        small_homo_full_b: :func:`resize_matrix` of frame ``b``.
+    """
+    b_homo_a = np.linalg.inv(small_homo_full_b) @ b_homo_a_small @ small_homo_full_a
+    return b_homo_a / b_homo_a[2, 2]
+
+
+def gray_from_rgb_uint8(rgb: np.ndarray) -> np.ndarray:
+    """``(H, W)`` uint8 BT.601 grey of an ``(H, W, 3)`` uint8 RGB frame: what :func:`to_gray_uint8` gives for
+    the same frame as floats ``rgb / 255`` (the float -> uint8 quantisation returns the same bytes)."""
+    return cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+
+
+def jpeg_num_bytes_rgb_uint8(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> int:
+    """:func:`jpeg_num_bytes` of an ``(H, W, 3)`` uint8 RGB frame (the same bytes as for ``rgb / 255``)."""
+    check_jpeg_quality(quality)
+    ok, buffer = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
+                              [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError("cv2.imencode failed to encode the frame as JPEG.")
+    return int(buffer.size)
