@@ -490,7 +490,6 @@ class TestBadArguments:
         (["--device", "nonsense"], "--device nonsense: not a device; use cpu or cuda[:N]"),
         (["--device", "mps"], "use cpu or cuda"),
         (["--method", "translation-ewma", "--filter", "kalman"], "takes no --filter/--level"),
-        (["--filter", "butterworth", "--level", "2000"], "below the Nyquist frequency"),
         (["--method", "similarity-filter", "--filter", "auto"], "--filter auto works with --method"),
         (["--filter", "auto", "--level", "70"], "chooses the level itself"),
     ])
@@ -498,6 +497,16 @@ class TestBadArguments:
         result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), *extra)
         helpers.assert_one_line_error(result, fragment)
         assert os.listdir(tmp_path) == []
+
+    def test_cut_off_above_nyquist_is_lowered(self, plain_mp4, tmp_path, helpers):
+        """A cut-off the frame rate cannot carry (20 Hz at 25 fps) is lowered to 0.8 x Nyquist with a warning,
+        instead of refusing the file (timelapses, 1 fps cameras)."""
+        output = str(tmp_path / "o.mp4")
+        result = helpers.run_stabilize(plain_mp4.path, output, "--filter", "butterworth", "--level", "2000",
+                                       quiet=False)
+        assert result.code == 0, result.err
+        assert "is too high for" in result.err and "Nyquist" in result.err, result.err
+        assert os.path.isfile(output)
 
     @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
     def test_cuda_without_gpu(self, plain_mp4, tmp_path, helpers):
