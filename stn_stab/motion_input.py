@@ -11,7 +11,8 @@ from typing import Optional, Union
 
 from stn_stab.io.decode_process import DecodingProcess, SharedFrameTail, fork_available
 from stn_stab.io.decoding import FrameDecoder, PathLike
-from stn_stab.io.frame_cache import FrameCache
+from stn_stab.io.formats import output_pixel_format
+from stn_stab.io.frame_cache import FrameCache, frame_cache_budget
 from stn_stab.io.prefetch import Prefetcher
 from stn_stab.io.probe import VideoInfo, probe_video
 
@@ -34,15 +35,17 @@ def motion_shrink_factor(height: int, width: int, min_height: int = 240, min_wid
     return max(1, min(height // min_height, width // min_width))
 
 
-def motion_decoder(path: PathLike, info: Optional[VideoInfo] = None) -> FrameDecoder:
+def motion_decoder(path: PathLike, info: Optional[VideoInfo] = None, strict: bool = False) -> FrameDecoder:
     """The motion pass's decoder of ``path``: the stored luma plane as it is, shrunk by
     :func:`motion_shrink_factor`, FFmpeg single-threaded (it runs on a core of its own beside torch).
+    ``strict``: damage is an error (:class:`~stn_stab.io.decoding.FrameDecoder`'s ``strict``).
 
     Raises:
         VideoError: as :func:`~stn_stab.io.probe.probe_video`, when ``info`` is not given.
     """
     info = info if info is not None else probe_video(path, min_frames=0)
-    return FrameDecoder(path, "luma", motion_shrink_factor(info.height, info.width), decode_threads=1, info=info)
+    return FrameDecoder(path, "luma", motion_shrink_factor(info.height, info.width), decode_threads=1, info=info,
+                        strict=strict)
 
 
 class MotionInput:
@@ -55,17 +58,20 @@ class MotionInput:
     Args:
         decoder: usually :func:`motion_decoder`.
         ahead: most frames decoded ahead of the consumer.
-        cache_bytes: budget of :attr:`cache` (0: no cache, :attr:`cache` is ``None``).
+        cache_bytes: most bytes :attr:`cache` may hold (0: no cache, :attr:`cache` is ``None``); the budget is
+            sized from the input within it (:func:`~stn_stab.io.frame_cache.frame_cache_budget`: a few seconds of
+            its frames), so that the peak memory does not grow with the video's length.
     """
 
     def __init__(self, decoder: FrameDecoder, ahead: int = MOTION_AHEAD_FRAMES, cache_bytes: int = 0) -> None:
         self.decoder = decoder
+        cache_bytes = frame_cache_budget(decoder.info, cache_bytes) if cache_bytes > 0 else 0
         self.cache: Optional[FrameCache] = FrameCache(cache_bytes) if cache_bytes > 0 else None
         self.frames = Prefetcher(decoder.decode(self.cache), depth=ahead)
 
     @classmethod
-    def start(cls, path: PathLike, cache_bytes: int = 0,
-              in_process: Optional[bool] = None) -> Optional[Union["MotionInput", "ProcessMotionInput"]]:
+    def start(cls, path: PathLike, cache_bytes: int = 0, in_process: Optional[bool] = None,
+              strict: bool = False) -> Optional[Union["MotionInput", "ProcessMotionInput"]]:
         """Start reading ``path`` ahead, or ``None`` when it cannot be probed.
 
         A speculative start, before the arguments have been checked: whoever consumes it reports the
@@ -77,9 +83,10 @@ class MotionInput:
             cache_bytes: budget of the frames kept for the render pass.
             in_process: ``True``: a :class:`ProcessMotionInput`; ``False``: a :class:`MotionInput` (a thread);
                 ``None``: a process where :func:`~stn_stab.io.decode_process.fork_available`.
+            strict: damage is an error (:func:`motion_decoder`).
         """
         try:
-            decoder = motion_decoder(path)
+            decoder = motion_decoder(path, strict=strict)
             if in_process if in_process is not None else fork_available():
                 return ProcessMotionInput(decoder, cache_bytes=cache_bytes)
             return cls(decoder, cache_bytes=cache_bytes)
@@ -109,8 +116,10 @@ class MotionInput:
 
 def renders_packed_i420(info: VideoInfo) -> bool:
     """Whether the CLI's render pass on the CPU reads this video as packed I420 planes (``yuv420p``) and encodes
-    them as they are: an even-sized one. An odd-sized one is read in RGB."""
-    return info.width % 2 == 0 and info.height % 2 == 0
+    them as they are: an even-sized one whose output is 4:2:0 at 8 bits (:func:`~stn_stab.io.formats.
+    output_pixel_format`). An odd-sized one, or one whose output keeps a finer chroma or more bits, is read in
+    RGB."""
+    return info.width % 2 == 0 and info.height % 2 == 0 and output_pixel_format(info).pix_fmt == "yuv420p"
 
 
 def render_decoder(path: PathLike, info: VideoInfo) -> Optional[FrameDecoder]:
@@ -131,7 +140,8 @@ class ProcessMotionInput:
     Args:
         decoder: usually :func:`motion_decoder`.
         ahead: most frames decoded ahead of the consumer.
-        cache_bytes: budget of the kept frames (0: none).
+        cache_bytes: most bytes the kept frames may hold (0: none); sized from the input within it, as
+            :class:`MotionInput`'s (packed I420 frames: ``width * height * 3 // 2`` bytes each).
 
     Raises:
         OSError: the process cannot be started.
@@ -140,6 +150,9 @@ class ProcessMotionInput:
     def __init__(self, decoder: FrameDecoder, ahead: int = MOTION_AHEAD_FRAMES, cache_bytes: int = 0) -> None:
         self.decoder = decoder
         tail = render_decoder(decoder.config.path, decoder.info) if cache_bytes > 0 else None
+        if tail is not None:
+            info = decoder.info
+            cache_bytes = frame_cache_budget(info, cache_bytes, frame_size=info.width * info.height * 3 // 2)
         self.process = DecodingProcess(decoder, ahead, tail, cache_bytes if tail is not None else 0)
         self.frames = self.process
 

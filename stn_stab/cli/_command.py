@@ -32,17 +32,38 @@ class Terminated(BaseException):
         self.signum = signum
 
 
+#: every signal that stops a command: Ctrl-C's and the :data:`STOP_SIGNALS`
+_ALL_STOP_SIGNALS = (signal.SIGINT, *STOP_SIGNALS)
+
+
 @contextlib.contextmanager
 def stop_signals_raise() -> Iterator[None]:
-    """Within the block, :data:`STOP_SIGNALS` raise :class:`Terminated` (main thread only; elsewhere a no-op)."""
+    """Within the block, :data:`STOP_SIGNALS` raise :class:`Terminated` and SIGINT raises ``KeyboardInterrupt``
+    (main thread only; elsewhere a no-op). Once one of them has been taken, every further SIGINT or stop signal
+    is ignored until the block ends: the first is already unwinding the command (deleting its temporary files,
+    printing its message), and a second exception raised in the middle of that would interrupt the clean-up or
+    print a traceback. The previous handlers are restored at the end.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
+    def ignore_the_rest() -> None:
+        for sig in _ALL_STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
+
     def raise_terminated(signum: int, frame: object) -> None:
+        ignore_the_rest()
         raise Terminated(signum)
 
+    def raise_interrupt(signum: int, frame: object) -> None:
+        ignore_the_rest()
+        raise KeyboardInterrupt
+
     previous: Dict[int, object] = {sig: signal.signal(sig, raise_terminated) for sig in STOP_SIGNALS}
+    sigint = signal.getsignal(signal.SIGINT)
+    if sigint is signal.default_int_handler:  # an embedding program's own handler is left alone
+        previous[signal.SIGINT] = signal.signal(signal.SIGINT, raise_interrupt)
     try:
         yield
     finally:
@@ -86,5 +107,5 @@ def run_reporting_errors(action: Callable[[], T], user_errors: Tuple[Type[BaseEx
             for text in dict.fromkeys(one_line(w.message) for w in caught):
                 print(f"stn-stab: warning: {text}", file=sys.stderr)
             return result, EXIT_OK
-    print(message, file=sys.stderr)
+        print(message, file=sys.stderr)  # still within the block: a further signal is ignored while it prints
     return None, code

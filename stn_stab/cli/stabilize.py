@@ -45,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="input video file (never modified); several files, or a folder of videos, are "
                              "stabilised into the folder -o names, in one process")
     parser.add_argument("-o", "--output", required=True,
-                        help="output video (.mp4, .mov, .mkv, .m4v); an existing file is replaced on success. With "
+                        help="output video (.mp4, .mov, .mkv, .m4v); an existing file is kept unless -y is given. With "
                              "several inputs or a folder: the output folder (made if missing), one file per input "
                              "with the input's name")
     parser.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS),
@@ -54,9 +54,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="path filter of the *-filter methods; 'auto' (translation-filter, homography-filter) "
                              "picks a Table 7.1 filter and level per video from its camera path, without ground "
                              "truth (docs/filter_selection.md)")
-    parser.add_argument("--level", type=float, default=None,
-                        help="filter level as in the thesis's Table 7.1 (cut-off in 1/100 Hz, sigma in frames, "
-                             "Kalman R/Q ratio)")
+    strength = parser.add_mutually_exclusive_group()
+    strength.add_argument("--level", type=float, default=None,
+                          help="filter level as in the thesis's Table 7.1 (cut-off in 1/100 Hz, sigma in frames, "
+                               "Kalman R/Q ratio)")
+    strength.add_argument("--cutoff-hz", type=float, default=None, metavar="HZ",
+                          help="remove camera motion faster than HZ; butterworth/fft/gaussian (instead of --level)")
+    strength.add_argument("--window-s", type=float, default=None, metavar="S",
+                          help="smoothing window in seconds; moving_average/ewma/kalman time constant/gaussian sigma "
+                               "(instead of --level)")
     parser.add_argument("--lag-motion", default=DEFAULT_LAG_MOTION, choices=LAG_MOTIONS,
                         help="Ch. 5/6 systems (homography-ma*, translation-ewma*): 'direct' runs the network on every "
                              "frame and each of the previous 20 (the thesis), 'chained' on one pair per frame (against "
@@ -87,6 +93,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--crf", type=int, default=18, help="H.264 quality, 0-51, lower is better (18)")
     parser.add_argument("--transforms", default=None, help="write per-frame transforms to this .json or .csv")
     parser.add_argument("--plot", default=None, help="write a camera-path plot (raw vs smoothed) to this .png")
+    replace = parser.add_mutually_exclusive_group()
+    replace.add_argument("-y", "--overwrite", dest="overwrite", action="store_true", default=False,
+                         help="replace existing output files (the video, --transforms, --plot), as ffmpeg's -y")
+    replace.add_argument("-n", "--no-overwrite", dest="overwrite", action="store_false",
+                         help="never replace an existing output (the default: it is an error, as ffmpeg's -n)")
+    parser.add_argument("--strict", action="store_true",
+                        help="damage in the input (damaged packets skipped, frames missing at the end) is an error "
+                             "(exit 2), not a warning")
     parser.add_argument("--jobs", type=int, default=1,
                         help="several inputs: files stabilised at once, each in a process of its own (1)")
     parser.add_argument("--skip-existing", action="store_true",
@@ -102,7 +116,8 @@ def options_from_args(args: argparse.Namespace) -> StabilizeOptions:
         crop=args.crop, device=args.device, batch_size=args.batch_size, refine=args.refine, weights=args.weights,
         full_frame=args.full_frame, still_camera=args.still_camera, keyframe_interval=args.keyframe_interval,
         frame_cache_mb=args.frame_cache_mb, crf=args.crf, transforms=args.transforms, plot=args.plot,
-        progress=not args.quiet)
+        progress=not args.quiet, overwrite=args.overwrite, strict=args.strict, cutoff_hz=args.cutoff_hz,
+        window_s=args.window_s)
 
 
 def _import_beside_decoding():
@@ -134,7 +149,7 @@ def run_options(input: str, output: str, options: StabilizeOptions, debug: bool 
         from stn_stab.motion_input import MotionInput  # the decoders (PyAV, OpenCV), not torch
 
         # the motion pass's decoding starts first, in a thread, and runs while torch loads
-        motion_input = MotionInput.start(input, cache_bytes=frame_cache_bytes(options))
+        motion_input = MotionInput.start(input, cache_bytes=frame_cache_bytes(options), strict=options.strict)
         try:
             run_stabilize = _import_beside_decoding()
             return run_stabilize(input, output, options, motion_input)
@@ -149,7 +164,9 @@ def run_options(input: str, output: str, options: StabilizeOptions, debug: bool 
         print(f"{output}: {report.frames} frames, {report.size_in[0]}x{report.size_in[1]} -> "
               f"{report.size_out[0]}x{report.size_out[1]}, {report.system}"
               f"{', still camera: view locked' if report.locked_view else ''}"
-              f"{', audio kept' if report.audio else ''}")
+              f"{', audio kept' if report.audio else ''}"
+              f"{f', {report.skipped_packets} damaged packet(s) skipped' if report.skipped_packets else ''}"
+              f"{f', {report.missing_frames} frame(s) missing' if report.missing_frames else ''}")
     return code
 
 

@@ -111,7 +111,7 @@ def stabilize_files(inputs: Sequence[PathLike], out_dir: PathLike, options: Opti
         options: the options of every file (``transforms`` and ``plot`` are refused: they name one file).
         jobs: files stabilised at once, each in a worker process of its own with ``cores / jobs`` torch threads.
         skip_existing: keep an output file that exists already (its report says ``skipped``), so a re-run
-            resumes.
+            resumes. Otherwise an existing output is that file's error unless ``options.overwrite``.
         progress: a progress bar over the files on stderr (the per-file bars are off).
         on_report: called with each file's report as it finishes.
         **overrides: options to change, by name.
@@ -179,9 +179,20 @@ def _run_pool(pairs: List[Tuple[str, str]], todo: List[int], options: StabilizeO
             raise
 
 
+def _damage(report: Any) -> str:
+    """The input's damage the run met: damaged packets skipped, frames missing ("-" for none)."""
+    parts = []
+    if getattr(report, "skipped_packets", 0):
+        parts.append(f"{report.skipped_packets} skipped")
+    if getattr(report, "missing_frames", 0):
+        parts.append(f"{report.missing_frames} missing")
+    return ", ".join(parts) or "-"
+
+
 def summary_table(reports: Sequence[Any]) -> str:
-    """One line per file: frames, wall time, output size (after the crop), warnings or the error; then totals."""
-    rows = [("file", "frames", "time (s)", "crop", "status")]
+    """One line per file: frames, wall time, output size (after the crop), the input's damage (packets skipped,
+    frames missing), warnings or the error; then totals."""
+    rows = [("file", "frames", "time (s)", "crop", "damage", "status")]
     for r in reports:
         if r.skipped:
             status = "skipped (exists)"
@@ -191,12 +202,12 @@ def summary_table(reports: Sequence[Any]) -> str:
             status = "ok" if not r.warnings else f"ok, {len(r.warnings)} warning(s): {r.warnings[0]}"
         crop = f"{r.crop:g} -> {r.size_out[0]}x{r.size_out[1]}" if r.ok and not r.skipped else "-"
         rows.append((os.path.basename(r.input), str(r.frames) if r.ok and not r.skipped else "-",
-                     f"{r.time_s:.2f}" if not r.skipped else "-", crop, status))
+                     f"{r.time_s:.2f}" if not r.skipped else "-", crop, _damage(r), status))
     failed = sum(1 for r in reports if not r.ok)
     skipped = sum(1 for r in reports if r.skipped)
     total = sum(r.time_s for r in reports)
-    widths = [max(len(row[i]) for row in rows) for i in range(4)]
-    lines = ["  ".join(cell.ljust(width) for cell, width in zip(row[:4], widths, strict=True)) + "  " + row[4]
+    widths = [max(len(row[i]) for row in rows) for i in range(5)]
+    lines = ["  ".join(cell.ljust(width) for cell, width in zip(row[:5], widths, strict=True)) + "  " + row[5]
              for row in rows]
     lines.append(f"{len(reports)} file(s): {len(reports) - failed - skipped} stabilised, {skipped} skipped, "
                  f"{failed} failed; {total:.2f} s of file work")

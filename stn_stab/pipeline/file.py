@@ -21,7 +21,9 @@ from torch import Tensor
 from tqdm import tqdm
 
 from stn_stab.io import AtomicOutputFile, FrameBatch, VideoReader, VideoWriter, check_output_path, probe_video
-from stn_stab.io.errors import OutputPathError
+from stn_stab.io.decoding import Alignment, DecodeReport, align_to_pts
+from stn_stab.io.errors import OutputExistsError, OutputPathError
+from stn_stab.io.formats import FormatLossWarning, output_pixel_format
 from stn_stab.io.paths import check_writable_file, same_file
 from stn_stab.io.prefetch import prefetch
 from stn_stab.io.probe import ColorTags, VideoInfo, require_frames
@@ -42,7 +44,7 @@ from stn_stab.stabilizer import StabilizerModule, describe
 from stn_stab.streaming import StreamedMotion, estimate_stream, render_stream
 from stn_stab.systems import build_stabilizer
 
-__all__ = ["StabilizeReport", "planar_color", "run_stabilize", "stabilize_file", "strictly_increasing"]
+__all__ = ["StabilizeReport", "exists_error", "planar_color", "run_stabilize", "stabilize_file", "strictly_increasing"]
 
 FALLBACK_FPS = 30.0  # for files that state no usable frame rate (the timestamps are kept anyway)
 AnyMotionInput = Union[MotionInput, ProcessMotionInput]
@@ -72,6 +74,14 @@ class StabilizeReport:
         error: the error, on one line, when the run failed (then nothing was written).
         error_kind: ``"input"`` (bad options, input or output path) or ``"internal"``.
         skipped: the output existed already and was kept (``skip_existing``).
+        skipped_packets: damaged video packets the motion pass skipped (their frames are missing).
+        missing_frames: frames the input says it holds that did not decode (an early end; 0 where unknown).
+        expected_frames: frames the input says it holds (``None`` where it says nothing usable).
+        frames_realigned: frames the render pass repeated or dropped to give exactly the motion pass's frames
+            (a damaged file can decode differently in the two passes).
+        pix_fmt: the output's pixel format.
+        kept_streams: the input's audio and subtitle streams the output kept.
+        dropped_streams: why each stream the output container cannot hold was dropped.
     """
 
     input: str
@@ -91,6 +101,18 @@ class StabilizeReport:
     error: Optional[str] = None
     error_kind: Optional[str] = None
     skipped: bool = False
+    skipped_packets: int = 0
+    missing_frames: int = 0
+    expected_frames: Optional[int] = None
+    frames_realigned: int = 0
+    pix_fmt: str = ""
+    kept_streams: List[str] = field(default_factory=list)
+    dropped_streams: List[str] = field(default_factory=list)
+
+    @property
+    def damaged(self) -> bool:
+        """Whether the input had damage: packets skipped or frames missing."""
+        return self.skipped_packets > 0 or self.missing_frames > 0
 
     @property
     def ok(self) -> bool:
@@ -114,7 +136,12 @@ class _Plan(NamedTuple):
     locked_view: bool
 
 
-def _check_side_output(flag: str, path: Optional[str], input: str, output: str) -> None:
+def exists_error(path: str) -> StabilizeError:
+    """The one-line refusal of an existing output, naming the flag that allows replacing it."""
+    return StabilizeError(f"{path}: exists already; use -y/--overwrite to replace it")
+
+
+def _check_side_output(flag: str, path: Optional[str], input: str, output: str, overwrite: bool) -> None:
     """A ``--transforms`` / ``--plot`` file must be writable and must not be the input or the output."""
     if path is None:
         return
@@ -122,7 +149,9 @@ def _check_side_output(flag: str, path: Optional[str], input: str, output: str) 
         if same_file(path, other):
             raise StabilizeError(f"{flag} {path}: is {name}; choose another name")
     try:
-        check_writable_file(path)
+        check_writable_file(path, overwrite)
+    except OutputExistsError:
+        raise StabilizeError(f"{flag} {exists_error(path)}") from None
     except OutputPathError as err:
         raise StabilizeError(f"{flag} {err}") from None
 
@@ -253,9 +282,12 @@ def _prepare(input: str, output: str, options: StabilizeOptions, motion_input: O
     if info.width < MIN_SIZE or info.height < MIN_SIZE:
         raise StabilizeError(f"{input}: frames too small ({info.width}x{info.height}); "
                              f"need at least {MIN_SIZE}x{MIN_SIZE}")
-    check_output_path(input, output)
-    _check_side_output("--transforms", options.transforms, input, output)
-    _check_side_output("--plot", options.plot, input, output)
+    try:
+        check_output_path(input, output, overwrite=options.overwrite)
+    except OutputExistsError:
+        raise exists_error(output) from None
+    _check_side_output("--transforms", options.transforms, input, output, options.overwrite)
+    _check_side_output("--plot", options.plot, input, output, options.overwrite)
     if options.plot:
         pyplot()
     fps = _usable_fps(info.fps)
@@ -263,16 +295,26 @@ def _prepare(input: str, output: str, options: StabilizeOptions, motion_input: O
     try:
         module = build_stabilizer(options.method, None if options.auto_filter else options.filter_name,
                                   options.level, fps=fps, estimator=estimator, crop_ratio=options.crop,
-                                  lag_motion=options.lag_motion, still_camera=options.still_camera)
+                                  lag_motion=options.lag_motion, still_camera=options.still_camera,
+                                  cutoff_hz=options.cutoff_hz, window_s=options.window_s)
         out_size = module.output_size(info.height, info.width)
     except ValueError as err:
         raise StabilizeError(one_line(err)) from None
     return _Prepared(info, fps, device, estimator, module.to(device).eval(), out_size)
 
 
+class _MotionResult(NamedTuple):
+    motion: StreamedMotion
+    raw_pts: List[int]  # as decoded: what the render pass's frames are aligned to
+    pts: List[int]  # made strictly increasing: what the encoder gets
+    decoded: Any  # the frames kept for the render pass, or None
+    report: Optional[DecodeReport]
+
+
 def _motion_pass(input: str, options: StabilizeOptions, job: _Prepared,
-                 motion_input: Optional[AnyMotionInput]) -> Tuple[StreamedMotion, List[int], Any]:
-    """Pass 1: the lagged motion of every frame, the timestamps, and the frames kept for the render pass.
+                 motion_input: Optional[AnyMotionInput]) -> _MotionResult:
+    """Pass 1: the lagged motion of every frame, the timestamps, the frames kept for the render pass, and what
+    the decoding found (damaged packets skipped, frames missing).
 
     The motion pass needs only luma: the stored plane as it is (the network standardises each image, so the
     range does not matter), shrunk by an integer factor in C (the estimator works at 120 px of height). One core
@@ -281,7 +323,7 @@ def _motion_pass(input: str, options: StabilizeOptions, job: _Prepared,
     """
     info, device = job.info, job.device
     pts: List[int] = []
-    decoder = motion_decoder(input, info)
+    decoder = motion_decoder(input, info, strict=options.strict)
     if motion_input is None or motion_input.decoder.config != decoder.config:
         if motion_input is not None:
             motion_input.close()
@@ -296,9 +338,11 @@ def _motion_pass(input: str, options: StabilizeOptions, job: _Prepared,
                                  shrink=shrink)
     # the last frames the motion pass decoded, as many as fitted the cache: the render pass converts them
     decoded = motion_input.decoded_frames()
+    report = motion_input.decoder.last_report
     num_frames = motion.past_homo_cur.shape[0]
     if num_frames < 2:
         raise StabilizeError(f"{input}: only {num_frames} decodable frame(s); need at least 2")
+    raw_pts = list(pts)
     pts, num_retimed = strictly_increasing(pts)
     if num_retimed:
         warnings.warn(f"{num_retimed} repeated or decreasing timestamp(s) moved forward by one tick",
@@ -307,7 +351,7 @@ def _motion_pass(input: str, options: StabilizeOptions, job: _Prepared,
         num_pairs = int(motion.valid.sum())
         warnings.warn(f"{motion.num_replaced} of {num_pairs} motion estimate(s) were non-finite or degenerate; "
                       "used no motion (identity) for those frame pairs", RuntimeWarning, stacklevel=1)
-    return motion, pts, decoded
+    return _MotionResult(motion, raw_pts, pts, decoded, report)
 
 
 def _plan(options: StabilizeOptions, job: _Prepared, motion: StreamedMotion) -> _Plan:
@@ -344,10 +388,10 @@ def _write_side_outputs(options: StabilizeOptions, info: VideoInfo, motion: Stre
     raw, smooth = camera_paths(motion.past_homo_cur, corrections, info.height, info.width)
     try:
         if options.transforms:
-            side_files.append(AtomicOutputFile(options.transforms))
+            side_files.append(AtomicOutputFile(options.transforms, options.overwrite))
             write_transforms(side_files[-1].temp_path, corrections.cpu(), raw, smooth, pts, info.time_base)
         if options.plot:
-            side_files.append(AtomicOutputFile(options.plot))
+            side_files.append(AtomicOutputFile(options.plot, options.overwrite))
             write_plot(side_files[-1].temp_path, raw, smooth, [float(p * info.time_base) for p in pts])
     except BaseException:
         for side in side_files:
@@ -362,43 +406,64 @@ def _render_reader(input: str, options: StabilizeOptions, job: _Prepared, module
     if planar:
         # the decoded YUV planes are moved as they are and encoded as they are: no colour conversions
         return VideoReader(input, batch_size=options.batch_size, dtype=torch.uint8, pixel_format="yuv420p",
-                           info=job.info)
+                           info=job.info, strict=options.strict)
     # whole-pixel shifts (and, on the CPU, OpenCV's warp) work on uint8: no float copies of the frames
     dtype = torch.uint8 if module.synthesis == "translate" or device.type == "cpu" else torch.float32
     # a float warp batch holds frames, sampling grid and output at once: half the batch bounds memory
     render_batch = options.batch_size if dtype == torch.uint8 else max(1, options.batch_size // 2)
-    return VideoReader(input, device=device, batch_size=render_batch, dtype=dtype, info=job.info)
+    return VideoReader(input, device=device, batch_size=render_batch, dtype=dtype, info=job.info,
+                       strict=options.strict)
 
 
-def _render_pass(input: str, output: str, options: StabilizeOptions, job: _Prepared, plan: _Plan, pts: List[int],
-                 decoded: Any) -> Tuple[int, bool]:
-    """Pass 2: render and encode every frame. Returns the frames taken from the motion pass's cache and whether
-    the output has audio."""
+class _Rendered(NamedTuple):
+    frames_reused: int
+    audio: bool
+    realigned: int
+    pix_fmt: str
+    kept_streams: List[str]
+    dropped_streams: List[str]
+
+
+def _render_pass(input: str, output: str, options: StabilizeOptions, job: _Prepared, plan: _Plan,
+                 passed: _MotionResult) -> _Rendered:
+    """Pass 2: render and encode every frame, exactly the motion pass's frames (aligned to its timestamps)."""
     info, fps = job.info, job.fps
+    pts, decoded = passed.pts, passed.decoded
     out_h, out_w = job.out_size
+    out_format = output_pixel_format(info, "libx264")
+    if out_format.loss:
+        warnings.warn(f"{input}: {out_format.loss}", FormatLossWarning, stacklevel=1)
     with _progress(len(pts), "2/2 render", options.progress) as bar:
+        # renders_packed_i420 also requires a yuv420p output: another format is rendered from RGB
         planar = job.device.type == "cpu" and renders_packed_i420(info)
         reader = _render_reader(input, options, job, plan.module, planar)
         if decoded is not None and not decoded.can_replay(reader.decoder):
             decoded = None  # kept as packed I420 (a process's), and this pass reads RGB
         frames_reused = len(decoded) if decoded is not None else 0
         color = planar_color(info) if planar else None
+        alignment = Alignment()
+        # audio_from always: a file with subtitles and no audio keeps its subtitles
         with VideoWriter(output, fps=info.fps_fraction if fps == info.fps else fps, width=out_w,
-                         height=out_h, crf=options.crf, time_base=info.time_base, rotation=info.rotation or None,
-                         audio_from=input if info.has_audio else None, color=color,
-                         sample_aspect_ratio=info.sample_aspect_ratio) as writer:
+                         height=out_h, crf=options.crf, pix_fmt=out_format.pix_fmt, time_base=info.time_base,
+                         rotation=info.rotation or None, audio_from=input, color=color,
+                         sample_aspect_ratio=info.sample_aspect_ratio, overwrite=options.overwrite,
+                         strict=options.strict) as writer:
             write = writer.write_yuv420 if planar else writer.write
             black = 0 if color is not None and color.full_range else 16
             start = 0
             # the frames the motion pass kept are converted, only those before them decoded again
-            source = reader if decoded is None else reader.batches_from(decoded.replay(reader.decoder))
+            # and aligned to the motion pass's timestamps: frame-threaded decoding can conceal damage differently
+            # from the motion pass's, and frames paired by position would get the wrong corrections and stamps
+            images = iter(reader.decoder) if decoded is None else decoded.replay(reader.decoder)
+            source = reader.batches_from(align_to_pts(images, passed.raw_pts, alignment, path=input))
             # the next batches are decoded (or converted) in a thread while this one is rendered and encoded
             frames = _frames_of(prefetch(source, depth=2))
             for rendered in render_stream(frames, plan.module, plan.corrections, black_level=black):
                 write(rendered.cpu(), pts=pts[start:start + rendered.shape[0]])
                 start += rendered.shape[0]
                 bar.update(rendered.shape[0])
-    return frames_reused, writer.has_audio
+    return _Rendered(frames_reused, writer.has_audio, alignment.repeated + alignment.dropped, out_format.pix_fmt,
+                     list(getattr(writer, "kept_streams", [])), list(getattr(writer, "dropped_streams", [])))
 
 
 def run_stabilize(input: str, output: str, options: StabilizeOptions,
@@ -422,22 +487,32 @@ def run_stabilize(input: str, output: str, options: StabilizeOptions,
     start = time.perf_counter()
     input, output = os.fspath(input), os.fspath(output)
     job = _prepare(input, output, options, motion_input, estimators)
-    motion, pts, decoded = _motion_pass(input, options, job, motion_input)
+    passed = _motion_pass(input, options, job, motion_input)
+    motion, pts = passed.motion, passed.pts
     plan = _plan(options, job, motion)
     side_files = _write_side_outputs(options, job.info, motion, plan.corrections, pts)
     try:
-        frames_reused, audio = _render_pass(input, output, options, job, plan, pts, decoded)
+        try:
+            rendered = _render_pass(input, output, options, job, plan, passed)
+        except OutputExistsError:  # it appeared while this run worked
+            raise exists_error(output) from None
         for side in side_files:
             side.commit()
     finally:
         for side in side_files:
             side.discard()  # a no-op once committed
+    report = passed.report
     out_h, out_w = job.out_size
     system = describe(plan.module) + (f", filter {plan.chosen_filter} (auto)" if plan.chosen_filter else "")
     return StabilizeReport(input=input, output=output, frames=len(pts), size_in=(job.info.width, job.info.height),
                            size_out=(out_w, out_h), crop=options.crop, system=system, filter=plan.chosen_filter,
-                           audio=audio, replaced=motion.num_replaced, frames_reused=frames_reused,
-                           locked_view=plan.locked_view, time_s=time.perf_counter() - start)
+                           audio=rendered.audio, replaced=motion.num_replaced, frames_reused=rendered.frames_reused,
+                           locked_view=plan.locked_view, time_s=time.perf_counter() - start,
+                           skipped_packets=report.skipped_packets if report else 0,
+                           missing_frames=report.missing_frames if report else 0,
+                           expected_frames=report.expected_frames if report else None,
+                           frames_realigned=rendered.realigned, pix_fmt=rendered.pix_fmt,
+                           kept_streams=rendered.kept_streams, dropped_streams=rendered.dropped_streams)
 
 
 def stabilize_file(input: Union[str, os.PathLike], output: Union[str, os.PathLike],

@@ -72,6 +72,12 @@ class StabilizeOptions:
         transforms: also write the per-frame transforms to this ``.json`` / ``.csv``.
         plot: also write a camera-path plot to this ``.png`` (needs matplotlib).
         progress: show a progress bar per pass on stderr (the command line's default; off for the library).
+        overwrite: replace an existing output (and ``transforms`` / ``plot`` file); ``False`` refuses it before
+            any work (ffmpeg's ``-y`` / ``-n``; the command line's default is ``False``).
+        strict: damage in the input (skipped packets, an early end) is an error instead of a warning.
+        cutoff_hz: instead of ``level``, the filter's cut-off in Hz (butterworth, fft, gaussian).
+        window_s: instead of ``level``, the smoothing window in seconds (moving_average, ewma, the Kalman time
+            constant, the Gaussian's sigma).
     """
 
     method: MethodName = DEFAULT_METHOD  # type: ignore[assignment]
@@ -91,6 +97,10 @@ class StabilizeOptions:
     transforms: Optional[str] = None
     plot: Optional[str] = None
     progress: bool = False
+    overwrite: bool = False
+    strict: bool = False
+    cutoff_hz: Optional[float] = None
+    window_s: Optional[float] = None
 
     @classmethod
     def make(cls, options: Optional["StabilizeOptions"] = None, **overrides: Any) -> "StabilizeOptions":
@@ -136,12 +146,19 @@ class StabilizeOptions:
             raise StabilizeError(f"--crop must be in [0, 0.9), got {self.crop}")
         if self.level is not None and not (math.isfinite(self.level) and self.level > 0):
             raise StabilizeError(f"--level must be a positive number, got {self.level}")
+        for flag, value in (("--cutoff-hz", self.cutoff_hz), ("--window-s", self.window_s)):
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise StabilizeError(f"{flag} must be a positive number, got {value}")
+        given = [flag for flag, value in (("--level", self.level), ("--cutoff-hz", self.cutoff_hz),
+                                          ("--window-s", self.window_s)) if value is not None]
+        if len(given) > 1:
+            raise StabilizeError(f"{' and '.join(given)} set the same thing; give one")
         if self.auto_filter:
             if self.method not in AUTO_FILTER_METHODS:
                 raise StabilizeError(f"--filter auto works with --method {' or '.join(AUTO_FILTER_METHODS)}, "
                                      f"not {self.method}")
-            if self.level is not None:
-                raise StabilizeError("--filter auto chooses the level itself; drop --level")
+            if given:
+                raise StabilizeError(f"--filter auto chooses the level itself; drop {given[0]}")
         if not 0 <= self.crf <= 51:
             raise StabilizeError(f"--crf must be in [0, 51], got {self.crf}")
         for flag, path, exts in (("--transforms", self.transforms, TRANSFORMS_EXTENSIONS),
