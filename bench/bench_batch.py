@@ -46,7 +46,8 @@ def make_clips(folder: str, count: int, frames: int, width: int, height: int) ->
 
 
 def ours(args: list, threads: int):
-    stats = run_measured([sys.executable, "-m", "stn_stab", "stabilize", *args, "--quiet"], env=thread_env(threads))
+    stats = run_measured([sys.executable, "-m", "stn_stab", "stabilize", *args, "--quiet", "-y"],
+                         env=thread_env(threads))
     if stats.returncode != 0:
         raise RuntimeError(f"stn-stab stabilize {' '.join(args)} failed: {stats.stderr[-2000:]}")
     return stats.wall_s

@@ -91,7 +91,7 @@ def systems(clips: List[str], out: str, method: str, ffmpeg: Optional[str]) -> D
     def loop_stabilize() -> None:
         for clip in clips:
             run([sys.executable, "-m", "stn_stab", "stabilize", clip, "-o", os.path.join(out, os.path.basename(clip)),
-                 "--method", method, "--quiet"])
+                 "--method", method, "--quiet", "-y"])
 
     def loop_vidstab() -> None:
         for clip in clips:

@@ -197,7 +197,7 @@ def ours_command(method: str, inp: str, out: str) -> List[str]:
     # "method:filter:level" runs a *-filter method with another filter / level
     name, *variant = method.split(":")
     extra = ["--filter", variant[0]] + (["--level", variant[1]] if len(variant) > 1 else []) if variant else []
-    return [sys.executable, "-m", "stn_stab", "stabilize", inp, "-o", out, "--method", name, "--quiet"] + extra
+    return [sys.executable, "-m", "stn_stab", "stabilize", inp, "-o", out, "--method", name, "--quiet", "-y"] + extra
 
 
 def ffmpeg_command(inp: str, out: Optional[str], vf: str, threads: int, encode: Sequence[str] = ENCODE) -> List[str]:

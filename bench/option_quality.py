@@ -40,7 +40,7 @@ def main() -> None:
                     output = os.path.join(scratch, f"{clip}_{method}_{value}.mp4")
                     start = time.perf_counter()
                     subprocess.run([sys.executable, "-m", "stn_stab", "stabilize", os.path.join(folder, "unstable.mp4"),
-                                    "-o", output, "--method", method, args.option, value, "--quiet"], check=True)
+                                    "-o", output, "--method", method, args.option, value, "--quiet", "-y"], check=True)
                     wall = time.perf_counter() - start
                     scores = score_video(read_video(output), ground_truth, unstable)
                     results.setdefault((method, value), []).append((scores["ssim"], scores["dx"], scores["dy"], wall))

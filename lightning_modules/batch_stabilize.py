@@ -69,7 +69,8 @@ def stabilize_one(input: str, output: str, options: Mapping[str, Any]) -> Dict[s
     from stn_stab.cli import stabilize  # the command line's parser, on first use
     from stn_stab.io import probe_video
 
-    argv = [os.fspath(input), "-o", os.fspath(output), "--quiet"]
+    # -y: the batch owns its output folder; its manifest, not an output's existence, says what is done
+    argv = [os.fspath(input), "-o", os.fspath(output), "--quiet", "-y"]
     for name, value in options.items():
         if value is None:
             continue

@@ -143,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"stn-stab: error: {' '.join(str(err).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
     options = StabilizeOptions(method=args.method or DEFAULT_METHOD, device=args.device,
-                               batch_size=args.batch_size, progress=not args.quiet)
+                               batch_size=args.batch_size, progress=not args.quiet,
+                               overwrite=True)  # its own outputs in its folder: a re-run replaces them
     code = stabilize.run_options(shaky_path, out_path, options)
     if code != EXIT_OK:
         return code

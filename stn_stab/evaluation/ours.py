@@ -27,8 +27,9 @@ _PACKAGE_PARENT = os.path.dirname(os.path.dirname(os.path.abspath(stn_stab.__fil
 
 def ours_command(method: str, inp: str, out: str) -> List[str]:
     """The ``stn-stab stabilize`` arguments (without the program) of one run; defaults for everything else
-    (``--crop 0.1``, ``--crf 18``, ``--refine 0``, CPU)."""
-    return ["stabilize", inp, "-o", out, "--method", method, "--quiet"]
+    (``--crop 0.1``, ``--crf 18``, ``--refine 0``, CPU). ``-y``: the evaluation owns its output folder, and a
+    re-run replaces its outputs."""
+    return ["stabilize", inp, "-o", out, "--method", method, "--quiet", "-y"]
 
 
 def thread_env(threads: int) -> Dict[str, str]:
@@ -62,7 +63,7 @@ def run_ours(method: str, inp: str, out: str, threads: int = 1, in_process: bool
     code, err = 0, ""
     try:
         with warnings.catch_warnings(record=True):  # the report has them
-            report = stabilize_file(inp, out, method=method)
+            report = stabilize_file(inp, out, method=method, overwrite=True)  # as ours_command's -y
         err = "".join(f"stn-stab: warning: {text}\n" for text in report.warnings)
     except (VideoError, StabilizeError, OSError, ValueError) as error:
         code, err = 2, f"stn-stab: error: {one_line(error)}"
