@@ -40,8 +40,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output file: .pt for TorchScript, .pt2 for a torch.export program, .onnx for ONNX")
     parser.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS))
     parser.add_argument("--filter", dest="filter_name", default=None, choices=FILTERS)
-    parser.add_argument("--level", type=float, default=None)
-    parser.add_argument("--fps", type=float, default=30.0, help="frame rate the filter cut-offs assume (30)")
+    strength = parser.add_mutually_exclusive_group()
+    strength.add_argument("--level", type=float, default=None)
+    strength.add_argument("--cutoff-hz", type=float, default=None, metavar="HZ",
+                          help="remove camera motion faster than HZ; butterworth/fft/gaussian (instead of --level)")
+    strength.add_argument("--window-s", type=float, default=None, metavar="S",
+                          help="smoothing window in seconds; moving_average/ewma/kalman time constant/gaussian sigma "
+                               "(instead of --level)")
+    parser.add_argument("--fps", type=float, default=None,
+                        help="frame rate of the videos it will stabilise: the *-filter systems are built for one "
+                             "(default: 30, with a warning)")
     parser.add_argument("--crop", type=float, default=0.1)
     parser.add_argument("--lag-motion", default=DEFAULT_LAG_MOTION, choices=LAG_MOTIONS,
                         help=f"Ch. 5/6 systems: as for `stabilize` ({DEFAULT_LAG_MOTION})")
@@ -56,25 +64,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def export_scripted(path: str, method: str = DEFAULT_METHOD, filter_name: Optional[str] = None,
-                    level: Optional[float] = None, fps: float = 30.0, crop_ratio: float = 0.1,
+                    level: Optional[float] = None, fps: Optional[float] = None, crop_ratio: float = 0.1,
                     refine_iterations: int = 0, weights: Optional[str] = None,
                     lag_motion: str = DEFAULT_LAG_MOTION,
                     keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL,
-                    still_camera: str = "auto") -> torch.jit.ScriptModule:
+                    still_camera: str = "auto", cutoff_hz: Optional[float] = None,
+                    window_s: Optional[float] = None) -> torch.jit.ScriptModule:
     """Script the named stabiliser and save it to ``path`` (atomically). Returns the scripted module."""
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
-                    keyframe_interval, still_camera)
+                    keyframe_interval, still_camera, cutoff_hz, window_s)
     from stn_stab import export as library_export
 
     return library_export.export_torchscript(module, path)
 
 
 def export_program(path: str, num_frames: int, height: int, width: int, method: str = DEFAULT_METHOD,
-                   filter_name: Optional[str] = None, level: Optional[float] = None, fps: float = 30.0,
+                   filter_name: Optional[str] = None, level: Optional[float] = None, fps: Optional[float] = None,
                    crop_ratio: float = 0.1, refine_iterations: int = 0,
                    weights: Optional[str] = None, lag_motion: str = DEFAULT_LAG_MOTION,
                    keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL,
-                   still_camera: str = "auto") -> torch.export.ExportedProgram:
+                   still_camera: str = "auto", cutoff_hz: Optional[float] = None,
+                   window_s: Optional[float] = None) -> torch.export.ExportedProgram:
     """``torch.export`` the named stabiliser for clips ``(num_frames, 3, height, width)``; save it to ``path``.
 
     Returns:
@@ -82,21 +92,22 @@ def export_program(path: str, num_frames: int, height: int, width: int, method: 
     """
     _check_shape(num_frames, height, width)
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
-                    keyframe_interval, still_camera)
+                    keyframe_interval, still_camera, cutoff_hz, window_s)
     from stn_stab import export as library_export
 
     return library_export.export_program(module, path, (num_frames, height, width))
 
 
 def export_onnx(path: str, num_frames: int, height: int, width: int, method: str = DEFAULT_METHOD,
-                filter_name: Optional[str] = None, level: Optional[float] = None, fps: float = 30.0,
+                filter_name: Optional[str] = None, level: Optional[float] = None, fps: Optional[float] = None,
                 crop_ratio: float = 0.1, refine_iterations: int = 0,
                 weights: Optional[str] = None, lag_motion: str = DEFAULT_LAG_MOTION,
-                keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL, still_camera: str = "auto") -> None:
+                keyframe_interval: int = DEFAULT_KEYFRAME_INTERVAL, still_camera: str = "auto",
+                cutoff_hz: Optional[float] = None, window_s: Optional[float] = None) -> None:
     """The named stabiliser as an ONNX graph for clips ``(num_frames, 3, height, width)``, saved to ``path``."""
     _check_shape(num_frames, height, width)
     module = _build(path, method, filter_name, level, fps, crop_ratio, refine_iterations, weights, lag_motion,
-                    keyframe_interval, still_camera)
+                    keyframe_interval, still_camera, cutoff_hz, window_s)
     from stn_stab import export as library_export
 
     library_export.export_onnx(module, path, (num_frames, height, width))
@@ -109,14 +120,17 @@ def _check_shape(num_frames: int, height: int, width: int) -> None:
         raise ValueError(f"--size must be at least 16x16, got {width}x{height}")
 
 
-def _build(path: str, method: str, filter_name: Optional[str], level: Optional[float], fps: float,
+def _build(path: str, method: str, filter_name: Optional[str], level: Optional[float], fps: Optional[float],
            crop_ratio: float, refine_iterations: int, weights: Optional[str], lag_motion: str,
-           keyframe_interval: int, still_camera: str) -> StabilizerModule:
+           keyframe_interval: int, still_camera: str, cutoff_hz: Optional[float] = None,
+           window_s: Optional[float] = None) -> StabilizerModule:
     from stn_stab import export as library_export
 
     library_export._check_folder(path)  # before the weights are loaded and the graph compiled
+    # fps None: the library assumes 30 fps, with a warning, for the systems that depend on it
     return library_export.build_for_export(fps, method, filter_name, level, crop_ratio, refine_iterations, weights,
-                                           lag_motion, keyframe_interval, still_camera)
+                                           lag_motion, keyframe_interval, still_camera, cutoff_hz=cutoff_hz,
+                                           window_s=window_s)
 
 
 def parse_size(text: str) -> Tuple[int, int]:
@@ -129,7 +143,7 @@ def parse_size(text: str) -> Tuple[int, int]:
 
 def run(args: argparse.Namespace) -> int:
     options = (args.method, args.filter_name, args.level, args.fps, args.crop, args.refine, args.weights,
-               args.lag_motion, args.keyframe_interval, args.still_camera)
+               args.lag_motion, args.keyframe_interval, args.still_camera, args.cutoff_hz, args.window_s)
     try:
         if args.output.lower().endswith(".pt2"):
             height, width = parse_size(args.size)

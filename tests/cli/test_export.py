@@ -212,3 +212,33 @@ class TestExportCommand:
         code = main(["export", "-o", str(tmp_path / "nowhere" / "x.pt")])
         assert code == 2
         assert "error" in capsys.readouterr().err
+
+
+class TestExportSmoothingUnits:
+    """--cutoff-hz / --window-s reach the library's build_for_export; --fps defaults to None (it warns)."""
+
+    def _recorded(self, monkeypatch, tmp_path, *argv):
+        from stn_stab import export as library_export
+
+        calls = []
+
+        def recording(fps, *args, **kwargs):
+            calls.append((fps, kwargs))
+            raise ValueError("recorded")  # stop before the network loads
+
+        monkeypatch.setattr(library_export, "build_for_export", recording)
+        assert main(["export", "-o", str(tmp_path / "m.pt"), "--method", "translation-filter", *argv]) == 2
+        return calls[0]
+
+    def test_cutoff_hz(self, monkeypatch, tmp_path):
+        fps, kwargs = self._recorded(monkeypatch, tmp_path, "--cutoff-hz", "1.5", "--fps", "24")
+        assert fps == 24.0 and kwargs == {"cutoff_hz": 1.5, "window_s": None}
+
+    def test_window_s_and_default_fps(self, monkeypatch, tmp_path):
+        fps, kwargs = self._recorded(monkeypatch, tmp_path, "--filter", "moving_average", "--window-s", "0.5")
+        assert fps is None and kwargs == {"cutoff_hz": None, "window_s": 0.5}
+
+    def test_level_excludes_the_units(self, tmp_path, capsys):
+        with pytest.raises(SystemExit):
+            main(["export", "-o", str(tmp_path / "m.pt"), "--level", "60", "--cutoff-hz", "1"])
+        assert "not allowed with argument" in capsys.readouterr().err
