@@ -490,7 +490,7 @@ class TestBadArguments:
         (["--device", "nonsense"], "--device nonsense: not a device; use cpu or cuda[:N]"),
         (["--device", "mps"], "use cpu or cuda"),
         (["--method", "translation-ewma", "--filter", "kalman"], "takes no --filter/--level"),
-        (["--filter", "butterworth", "--level", "2000"], "below the Nyquist frequency"),
+        (["--cutoff-hz", "0"], "--cutoff-hz must be a positive number"),
         (["--method", "similarity-filter", "--filter", "auto"], "--filter auto works with --method"),
         (["--filter", "auto", "--level", "70"], "chooses the level itself"),
     ])
@@ -498,6 +498,12 @@ class TestBadArguments:
         result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), *extra)
         helpers.assert_one_line_error(result, fragment)
         assert os.listdir(tmp_path) == []
+
+    def test_cutoff_above_nyquist_is_clamped(self, plain_mp4, tmp_path, helpers):
+        # the cut-offs are clamped to the frame rate with a warning (issue 21 item 4), not refused
+        result = helpers.run_stabilize(plain_mp4.path, str(tmp_path / "o.mp4"), "--filter", "butterworth",
+                                       "--level", "2000")
+        assert result.code == 0 and "too high for 25 fps" in result.err, result.err
 
     @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
     def test_cuda_without_gpu(self, plain_mp4, tmp_path, helpers):

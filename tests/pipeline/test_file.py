@@ -249,3 +249,16 @@ class TestSmoothingUnits:
     def test_run_stabilize_direct(self, clip, tmp_path):
         report = run_stabilize(clip, str(tmp_path / "c.mp4"), StabilizeOptions(cutoff_hz=3.0, **FAST))
         assert report.frames == 24
+
+
+class TestSummaryTable:
+    def test_damage_column(self):
+        from stn_stab.pipeline.batch import summary_table
+        from stn_stab.pipeline.file import StabilizeReport
+
+        damaged = StabilizeReport(input="a.mp4", output="o/a.mp4", frames=28, skipped_packets=2, missing_frames=1)
+        whole = StabilizeReport(input="b.mp4", output="o/b.mp4", frames=30)
+        lines = summary_table([damaged, whole]).splitlines()
+        assert "damage" in lines[0]
+        assert "2 skipped, 1 missing" in lines[1] and damaged.damaged
+        assert lines[2].split()[-2] == "-" and not whole.damaged
