@@ -537,7 +537,7 @@ class TestExistingOutput:
 
     def test_replaced_on_success(self, plain_mp4, tmp_path, helpers):
         output = self.make_existing(tmp_path)
-        result = helpers.run_stabilize(plain_mp4.path, output)
+        result = helpers.run_stabilize(plain_mp4.path, output, "-y")
         assert result.code == 0, result.err
         assert decode_rgb(output).shape[0] == plain_mp4.num_frames
 
@@ -561,7 +561,7 @@ class TestExistingOutput:
             return real_render(frames, *args)
 
         monkeypatch.setattr(streaming, "render_i420", render_then_fail)
-        result = helpers.run_stabilize(plain_mp4.path, output, "--transforms", transforms, *TRANSLATE)
+        result = helpers.run_stabilize(plain_mp4.path, output, "--transforms", transforms, "-y", *TRANSLATE)
         helpers.assert_one_line_error(result, "RuntimeError: simulated failure in the second batch", code=1)
         assert "internal error" in result.err and "--debug" in result.err
         assert len(calls) == 2
@@ -576,7 +576,7 @@ class TestExistingOutput:
             raise KeyboardInterrupt
 
         monkeypatch.setattr(streaming, "render_i420", interrupt)
-        result = helpers.run_stabilize(plain_mp4.path, output, *TRANSLATE)
+        result = helpers.run_stabilize(plain_mp4.path, output, "-y", *TRANSLATE)
         assert result.code == 130
         assert result.err_lines == ["stn-stab: interrupted; no output written"]
         assert helpers.sha256(output) == digest
@@ -601,7 +601,7 @@ class TestExistingOutput:
             "sys.exit(main(sys.argv[1:]))\n"
         )
         result = subprocess.run([sys.executable, "-c", script, "stabilize", plain_mp4.path, "-o", output,
-                                 "--quiet", *TRANSLATE], capture_output=True, text=True, timeout=120)
+                                 "--quiet", "-y", *TRANSLATE], capture_output=True, text=True, timeout=120)
         assert result.returncode == 143, result.stderr
         assert result.stderr.splitlines() == ["stn-stab: SIGTERM received, interrupted; no output written"]
         assert helpers.sha256(output) == digest
@@ -736,19 +736,19 @@ class TestHelpers:
         assert not estimator.localization.training
 
     def test_repeated_timestamps_are_fixed(self, plain_mp4, tmp_path, helpers, monkeypatch):
-        from stn_stab.io import VideoReader
+        from stn_stab.io.decoding import FrameDecoder
 
-        real_batches = VideoReader.batches_from
+        real_pts = FrameDecoder._frame_pts
 
-        def repeating(reader, decoded):
-            for batch in real_batches(reader, decoded):
-                yield batch._replace(pts=[batch.pts[0]] * len(batch.pts))
+        def repeating(decoder, frame, previous, index):
+            # every frame stamped as the first, in both passes (as a file with repeated stamps decodes)
+            return previous if previous is not None else real_pts(decoder, frame, previous, index)
 
-        monkeypatch.setattr(VideoReader, "batches_from", repeating)
+        monkeypatch.setattr(FrameDecoder, "_frame_pts", repeating)
         output = str(tmp_path / "o.mp4")
         result = helpers.run_stabilize(plain_mp4.path, output)
         assert result.code == 0
-        # one motion batch of the 10 frames, all stamped as its first: 9 repeats
+        # the 10 frames, all stamped as the first: 9 repeats
         assert result.err_lines == ["stn-stab: warning: 9 repeated or decreasing timestamp(s) moved forward by "
                                     "one tick"]
         pts = helpers.decoded_pts(output)
