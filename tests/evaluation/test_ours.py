@@ -8,7 +8,7 @@ from stn_stab.io import probe_video
 class TestOursCommand:
     def test_arguments(self):
         assert ours_command("homography-filter", "a.mp4", "b.mp4") == [
-            "stabilize", "a.mp4", "-o", "b.mp4", "--method", "homography-filter", "--quiet"]
+            "stabilize", "a.mp4", "-o", "b.mp4", "--method", "homography-filter", "--quiet", "-y"]
 
     def test_thread_env(self):
         env = thread_env(3)
