@@ -473,7 +473,8 @@ def run_stabilize(input: str, output: str, options: StabilizeOptions,
 
     Args:
         input: the input video (never modified).
-        output: the output video; an existing file is replaced only on success.
+        output: the output video; an existing file is refused unless ``options.overwrite``, and then replaced
+            only on success.
         options: how (validated here).
         motion_input: the motion pass's frames, when their decoding was started already
             (:meth:`MotionInput.start`); used if it reads ``input`` as the motion pass does, and closed. Its
@@ -525,8 +526,8 @@ def stabilize_file(input: Union[str, os.PathLike], output: Union[str, os.PathLik
 
     Args:
         input: the input video (never modified).
-        output: the output video (``.mp4``, ``.mov``, ``.mkv``, ``.m4v``); an existing file is replaced only on
-            success.
+        output: the output video (``.mp4``, ``.mov``, ``.mkv``, ``.m4v``); an existing file is refused
+            (:class:`StabilizeError`) unless ``overwrite=True``, and then replaced only on success.
         options: the options (default: :class:`StabilizeOptions`'s, those of ``stn-stab stabilize``).
         **overrides: options to change, by name (``method="translation-filter"``, ``crop=0.15``...).
 
