@@ -15,8 +15,8 @@ import os
 import sys
 from typing import Any, Dict, List, Optional
 
+from stn_stab.catalogue import FILTERS, METHODS
 from stn_stab.cli._command import run_reporting_errors
-from stn_stab.system_names import FILTERS, METHODS
 
 #: ``stn-stab batch`` option -> the module's init argument (``model.*``); None values keep the config's
 MODEL_OPTIONS = {"method": "method", "filter_name": "filter_name", "level": "level", "crop": "crop", "crf": "crf",
