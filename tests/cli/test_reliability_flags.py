@@ -98,8 +98,10 @@ class TestStrict:
         damaged = tmp_path / "damaged.mp4"
         damaged.write_bytes(bytes(data))
         out = str(tmp_path / "out.mp4")
-        lenient = helpers.run_stabilize(str(damaged), out, "--method", "translation-filter")
+        lenient = helpers.run_stabilize(str(damaged), out, "--method", "translation-filter", quiet=False)
         assert lenient.code == 0 and "damaged video packet" in lenient.err, lenient.err
+        # the decode report reaches the summary line (from the decoding process where it is one)
+        assert "1 damaged packet(s) skipped" in lenient.out, lenient.out
         os.remove(out)
         strict = helpers.run_stabilize(str(damaged), out, "--method", "translation-filter", "--strict")
         helpers.assert_one_line_error(strict, "(strict)")
