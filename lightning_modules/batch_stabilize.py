@@ -68,7 +68,8 @@ def stabilize_one(input: str, output: str, options: Mapping[str, Any]) -> Dict[s
     from stn_stab.pipeline import StabilizeOptions, stabilize_file
     from stn_stab.pipeline.errors import one_line
 
-    given = {name: value for name, value in options.items() if value is not None}
+    # overwrite: the batch owns its output folder; its manifest, not an output's existence, says what is done
+    given = {"overwrite": True, **{name: value for name, value in options.items() if value is not None}}
     start = time.perf_counter()
     row: Dict[str, Any] = {"status": FAILED, "frames": None, "seconds": 0.0, "crop": None, "warnings": [],
                            "error": None}
