@@ -1,5 +1,6 @@
 """What every command shares: exit codes, and turning exceptions and warnings into one-line messages."""
 
+import argparse
 import contextlib
 import signal
 import sys
@@ -34,6 +35,18 @@ class Terminated(BaseException):
 
 #: every signal that stops a command: Ctrl-C's and the :data:`STOP_SIGNALS`
 _ALL_STOP_SIGNALS = (signal.SIGINT, *STOP_SIGNALS)
+
+
+def add_smoothing_strength(parser: argparse.ArgumentParser, level_help: Optional[str] = None) -> None:
+    """The path filter's strength: the thesis's ``--level``, or ``--cutoff-hz`` / ``--window-s`` in human units
+    (one of the three; :func:`stn_stab.smoothing.units.level_from_units`)."""
+    strength = parser.add_mutually_exclusive_group()
+    strength.add_argument("--level", type=float, default=None, help=level_help)
+    strength.add_argument("--cutoff-hz", type=float, default=None, metavar="HZ",
+                          help="remove camera motion faster than HZ; butterworth/fft/gaussian (instead of --level)")
+    strength.add_argument("--window-s", type=float, default=None, metavar="S",
+                          help="smoothing window in seconds; moving_average/ewma/kalman time constant/gaussian sigma "
+                               "(instead of --level)")
 
 
 @contextlib.contextmanager

@@ -26,6 +26,7 @@ from stn_stab.catalogue import (
     LAG_MOTIONS,
     METHODS,
 )
+from stn_stab.cli._command import add_smoothing_strength
 
 if TYPE_CHECKING:
     import torch
@@ -40,13 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output file: .pt for TorchScript, .pt2 for a torch.export program, .onnx for ONNX")
     parser.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS))
     parser.add_argument("--filter", dest="filter_name", default=None, choices=FILTERS)
-    strength = parser.add_mutually_exclusive_group()
-    strength.add_argument("--level", type=float, default=None)
-    strength.add_argument("--cutoff-hz", type=float, default=None, metavar="HZ",
-                          help="remove camera motion faster than HZ; butterworth/fft/gaussian (instead of --level)")
-    strength.add_argument("--window-s", type=float, default=None, metavar="S",
-                          help="smoothing window in seconds; moving_average/ewma/kalman time constant/gaussian sigma "
-                               "(instead of --level)")
+    add_smoothing_strength(parser)
     parser.add_argument("--fps", type=float, default=None,
                         help="frame rate of the videos it will stabilise: the *-filter systems are built for one "
                              "(default: 30, with a warning)")

@@ -26,7 +26,13 @@ from stn_stab.catalogue import (
     LAG_MOTIONS,
     METHODS,
 )
-from stn_stab.cli._command import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, run_reporting_errors
+from stn_stab.cli._command import (
+    EXIT_BAD_INPUT,
+    EXIT_INTERNAL,
+    EXIT_OK,
+    add_smoothing_strength,
+    run_reporting_errors,
+)
 from stn_stab.io.errors import VideoError
 from stn_stab.pipeline.errors import StabilizeError
 from stn_stab.pipeline.options import DEFAULT_FRAME_CACHE_MB, MIN_SIZE, StabilizeOptions, frame_cache_bytes
@@ -54,15 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="path filter of the *-filter methods; 'auto' (translation-filter, homography-filter) "
                              "picks a Table 7.1 filter and level per video from its camera path, without ground "
                              "truth (docs/filter_selection.md)")
-    strength = parser.add_mutually_exclusive_group()
-    strength.add_argument("--level", type=float, default=None,
-                          help="filter level as in the thesis's Table 7.1 (cut-off in 1/100 Hz, sigma in frames, "
-                               "Kalman R/Q ratio)")
-    strength.add_argument("--cutoff-hz", type=float, default=None, metavar="HZ",
-                          help="remove camera motion faster than HZ; butterworth/fft/gaussian (instead of --level)")
-    strength.add_argument("--window-s", type=float, default=None, metavar="S",
-                          help="smoothing window in seconds; moving_average/ewma/kalman time constant/gaussian sigma "
-                               "(instead of --level)")
+    add_smoothing_strength(parser, "filter level as in the thesis's Table 7.1 (cut-off in 1/100 Hz, sigma in "
+                                   "frames, Kalman R/Q ratio)")
     parser.add_argument("--lag-motion", default=DEFAULT_LAG_MOTION, choices=LAG_MOTIONS,
                         help="Ch. 5/6 systems (homography-ma*, translation-ewma*): 'direct' runs the network on every "
                              "frame and each of the previous 20 (the thesis), 'chained' on one pair per frame (against "
